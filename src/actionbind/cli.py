@@ -1,0 +1,170 @@
+"""The ``actionbind`` command: a thin mapping of verbs to library functions.
+
+    actionbind presets                      list the named settings
+    actionbind collect PRESET [--field v]   write a dataset (HDF5)
+    actionbind train PRESET [--field v]     train a world model into a run folder
+    actionbind train --resume RUN           continue an interrupted run
+    actionbind eval RUN [--data PATH ...]   Hits@k / MRR at 1, 5, 10 steps and slot correlation
+    actionbind bench [--field v]            throughput, FLOP/s, speed-ups over the reference paths
+    actionbind demo                         the quick Shapes reproduction (collect, train, eval, table)
+
+Every preset field can be overridden (``actionbind train shapes-hard --help`` lists them).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from actionbind.errors import ActionbindError
+
+
+def _tyro(cls, default, args, prog, description=""):
+    import tyro
+
+    return tyro.cli(cls, default=default, args=args, prog=prog, description=description)
+
+
+def _split_preset(verb: str, args: list[str], table: dict) -> tuple[str, list[str]]:
+    if not args or args[0].startswith("-"):
+        names = ", ".join(table)
+        raise ActionbindError(f"`actionbind {verb}` needs a preset name first; known: {names}")
+    return args[0], args[1:]
+
+
+def cmd_presets(args: list[str]) -> int:
+    from actionbind import presets
+
+    for title, table in (("collect", presets.COLLECT), ("train", presets.TRAIN)):
+        print(f"{title} presets:")
+        for name, (desc, _) in table.items():
+            print(f"  {name:24s} {desc}")
+    return 0
+
+
+def cmd_collect(args: list[str]) -> int:
+    from actionbind import presets
+    from actionbind.config import AtariCollectConfig
+
+    name, rest = _split_preset("collect", args, presets.COLLECT)
+    default = presets.get(presets.COLLECT, name, "collect")
+    cfg = _tyro(type(default), default, rest, f"actionbind collect {name}", presets.COLLECT[name][0])
+    if isinstance(cfg, AtariCollectConfig):
+        from actionbind.data.atari import collect_atari
+
+        stats = collect_atari(cfg.game, cfg.out_dir, train=cfg.train, valid=cfg.valid, test=cfg.test,
+                              seeds=tuple(cfg.seeds), eps=cfg.eps, policy=cfg.policy, workers=cfg.workers)
+    else:
+        from actionbind.data.collect import collect_gridworld
+
+        stats = collect_gridworld(cfg.env_id, cfg.out, cfg.episodes, cfg.seed, legacy=cfg.legacy,
+                                  renderer=cfg.renderer, workers=cfg.workers)
+    print(json.dumps(stats, indent=2, default=str))
+    return 0
+
+
+def _print_eval(name: str, result: dict, preset: str = "") -> None:
+    from actionbind import presets
+    from actionbind.evaluate import format_table
+
+    rows = {name: result}
+    paper = presets.paper_row(preset) if preset else None
+    if paper:
+        rows[f"paper: {preset.removesuffix('-quick')}"] = paper
+    print(format_table(rows, [int(h) for h in result["horizons"]]))
+
+
+def cmd_train(args: list[str]) -> int:
+    from actionbind import presets
+    from actionbind.config import TrainConfig
+    from actionbind.train import train
+
+    if args[:1] == ["--resume"]:
+        if len(args) != 2:
+            raise ActionbindError("usage: actionbind train --resume RUN_DIR")
+        run_dir = train(None, resume=args[1])  # type: ignore[arg-type]
+    else:
+        name, rest = _split_preset("train", args, presets.TRAIN)
+        default = presets.get(presets.TRAIN, name, "train")
+        cfg = _tyro(TrainConfig, default, rest, f"actionbind train {name}", presets.TRAIN[name][0])
+        run_dir = train(cfg, preset=name)
+    print(f"run folder: {run_dir}")
+    from actionbind.runs import load_config
+
+    cfg, preset = load_config(run_dir)
+    if cfg.eval_data and Path(cfg.eval_data).exists():
+        from actionbind.evaluate import evaluate
+
+        result = evaluate(run_dir, cfg.eval_data, dedup="mask" if cfg.action_encoding == "onehot"
+                          and cfg.model.in_channels == 6 else "none", device=cfg.device)
+        _print_eval(Path(run_dir).name, result, preset)
+    return 0
+
+
+def cmd_eval(args: list[str]) -> int:
+    from actionbind.config import EvalConfig
+    from actionbind.evaluate import evaluate
+    from actionbind.runs import load_config
+
+    run = ""
+    if args and not args[0].startswith("-"):
+        run, args = args[0], args[1:]
+    cfg = _tyro(EvalConfig, EvalConfig(run=run), args, "actionbind eval")
+    if not cfg.run:
+        raise ActionbindError("usage: actionbind eval RUN_DIR [--data EVAL.h5]")
+    train_cfg, preset = load_config(cfg.run)
+    data = cfg.data or train_cfg.eval_data
+    if not data:
+        raise ActionbindError(f"no eval dataset: pass --data (the run {cfg.run} names none)")
+    result = evaluate(cfg.run, data, horizons=cfg.horizons, ks=cfg.ks, dedup=cfg.dedup, ties=cfg.ties,
+                      negatives=cfg.negatives, correlation=cfg.correlation, batch=cfg.batch, device=cfg.device,
+                      precision=cfg.precision, embeddings=cfg.embeddings or None, weights=cfg.weights)
+    print(json.dumps(result, indent=2))
+    _print_eval(Path(cfg.run).name, result, preset)
+    return 0
+
+
+def cmd_bench(args: list[str]) -> int:
+    from actionbind.bench import BenchConfig, run_bench
+
+    cfg = _tyro(BenchConfig, BenchConfig(), args, "actionbind bench")
+    run_bench(cfg)
+    return 0
+
+
+def cmd_demo(args: list[str]) -> int:
+    from actionbind.demo import DemoConfig, run_demo
+
+    cfg = _tyro(DemoConfig, DemoConfig(), args, "actionbind demo")
+    run_demo(cfg)
+    return 0
+
+
+VERBS = {"presets": cmd_presets, "collect": cmd_collect, "train": cmd_train, "eval": cmd_eval,
+         "bench": cmd_bench, "demo": cmd_demo}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__)
+        return 0
+    verb, rest = argv[0], argv[1:]
+    if verb not in VERBS:
+        print(f"actionbind: error: unknown command {verb!r}; expected one of {', '.join(VERBS)}", file=sys.stderr)
+        return 2
+    try:
+        return VERBS[verb](rest)
+    except ActionbindError as e:
+        print(f"actionbind {verb}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"actionbind {verb}: interrupted (finished files are intact; `train --resume` continues a run)",
+              file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

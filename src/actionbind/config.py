@@ -1,0 +1,195 @@
+"""Configuration as frozen dataclasses: the model, training and evaluation settings.
+
+Every field carries a one-line docstring (shown by ``actionbind train --help``). Named paper settings are in
+:mod:`actionbind.presets`. The resolved config is saved as ``config.json`` in every run folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from actionbind.errors import ActionbindError
+
+Binding = Literal["copy", "indexed", "soft", "hard"]
+EncoderKind = Literal["small", "medium", "large"]
+Precision = Literal["auto", "fp32", "bf16", "fp16"]
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    binding: Binding = "hard"
+    """How the action reaches the slots: copy (C-SWM baseline), indexed (object-indexed), soft, hard attention."""
+    encoder: EncoderKind = "small"
+    """Object extractor: small (Shapes), medium (Atari), large (Cubes)."""
+    in_channels: int = 3
+    """Image channels of one observation (3 for the grid worlds, 6 for two stacked Atari frames)."""
+    image_size: int = 50
+    """Side length of the square observation."""
+    num_slots: int = 5
+    """K, the number of object slots."""
+    embed_dim: int = 2
+    """D, the size of each slot embedding."""
+    action_dim: int = 14
+    """A, the size of the action vector fed to the model (14 position-based; 20 indexed; 6 Atari one-hot)."""
+    hidden: int = 512
+    """Hidden width of the object MLP, the GNN and the attention MLPs."""
+    cnn_hidden: int = 32
+    """Channels of the object-extractor CNN."""
+    value_dim: int = 512
+    """Output size of the soft-attention value MLP (the per-slot action size of the soft GNN)."""
+    keep_unused_value: bool = False
+    """Hard attention: build the value MLP the original code builds but never uses (parameter-count parity)."""
+
+    def __post_init__(self):
+        if self.binding not in ("copy", "indexed", "soft", "hard"):
+            raise ActionbindError(f"model.binding must be copy, indexed, soft or hard, got {self.binding!r}")
+        if self.encoder not in ("small", "medium", "large"):
+            raise ActionbindError(f"model.encoder must be small, medium or large, got {self.encoder!r}")
+        if self.binding == "indexed" and self.action_dim != 4 * self.num_slots:
+            raise ActionbindError(f"indexed binding needs action_dim = 4*num_slots = {4 * self.num_slots}, "
+                                  f"got {self.action_dim}")
+        if min(self.num_slots, self.embed_dim, self.action_dim, self.hidden) < 1:
+            raise ActionbindError("model sizes (num_slots, embed_dim, action_dim, hidden) must be positive")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    train_data: str = "data/shapes-train.h5"
+    """HDF5 training dataset written by `actionbind collect`."""
+    eval_data: str = ""
+    """Optional eval dataset: evaluated with the selected weights when training ends."""
+    model: ModelConfig = field(default_factory=ModelConfig)
+    """The world model."""
+    action_encoding: Literal["position", "onehot"] = "position"
+    """How raw actions become vectors: position (the paper's 14-dim grid-world vector) or onehot."""
+    epochs: int = 100
+    """Training epochs."""
+    batch_size: int = 1024
+    """Mini-batch size (the last batch of an epoch is smaller; drop_last=False)."""
+    lr: float = 5e-4
+    """Adam learning rate (betas 0.9/0.999, eps 1e-8, no weight decay, no schedule)."""
+    sigma: float = 0.5
+    """Energy scale: distances are multiplied by 0.5 / sigma**2."""
+    hinge: float = 1.0
+    """Margin gamma of the negative hinge."""
+    hinge_mode: Literal["per_slot", "slot_mean"] = "per_slot"
+    """per_slot: hinge on each slot's distance (the paper's code, Table 1); slot_mean: hinge on the mean (C-SWM)."""
+    seed: int = 0
+    """Training seed (weights, shuffling, negatives); the paper uses 0..19."""
+    precision: Precision = "auto"
+    """auto: bf16 autocast on CPUs with AMX/AVX512-BF16, fp16 AMP on CUDA, else fp32."""
+    device: str = "auto"
+    """auto (CUDA when available, else CPU), cpu or cuda."""
+    threads: int = 0
+    """CPU threads for torch (0: torch's default)."""
+    max_train_episodes: int = 0
+    """Use only the first N training episodes (0: all)."""
+    select_best: bool = True
+    """Keep the weights of the epoch with the lowest training loss, as the paper's code does."""
+    out_dir: str = "runs"
+    """Parent folder of run folders."""
+    run_name: str = ""
+    """Run folder name (default: <preset>__seed<seed>__<time>)."""
+    log_every: int = 20
+    """Log batch-level scalars every N steps."""
+
+    def __post_init__(self):
+        if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0:
+            raise ActionbindError("epochs, batch_size and lr must be positive")
+        if self.hinge_mode not in ("per_slot", "slot_mean"):
+            raise ActionbindError(f"hinge_mode must be per_slot or slot_mean, got {self.hinge_mode!r}")
+        if self.precision not in ("auto", "fp32", "bf16", "fp16"):
+            raise ActionbindError(f"precision must be auto, fp32, bf16 or fp16, got {self.precision!r}")
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    return dataclasses.asdict(cfg)
+
+
+def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
+    d = dict(d)
+    model = ModelConfig(**d.pop("model", {}))
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = set(d) - known
+    if unknown:
+        raise ActionbindError(f"unknown config field(s) {sorted(unknown)}")
+    return TrainConfig(model=model, **d)
+
+
+def save_json(obj: Any, path) -> None:
+    from actionbind.runs import atomic_write_text
+
+    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True))
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    env_id: str = "actionbind/ShapesTrain-v0"
+    """Gymnasium id of a grid world (actionbind/ShapesTrain-v0, ...Eval-v0, CubesTrain-v0, CubesEval-v0)."""
+    episodes: int = 1000
+    """Number of episodes (episode length comes from the env id)."""
+    seed: int = 1
+    """Collection seed (the paper: 1 for train sets, 2 for eval sets)."""
+    out: str = "data/shapes-train.h5"
+    """Output HDF5 file (written to <out>.partial, renamed when complete)."""
+    legacy: bool = False
+    """Reproduce the paper's exact episodes (original RNG scheme; single process)."""
+    renderer: Literal["fast", "reference"] = "fast"
+    """Cubes renderer: fast sprite compositor or the matplotlib reference."""
+    workers: int = 1
+    """Worker processes (default mode only; results do not depend on it)."""
+
+
+@dataclass(frozen=True)
+class AtariCollectConfig:
+    game: str = "pong"
+    """pong or spaceinvaders."""
+    out_dir: str = "data"
+    """Folder for <game>-train.h5, <game>-valid.h5 and <game>-test.h5."""
+    train: int = 10000
+    """Training episodes (10 recorded steps each)."""
+    valid: int = 1000
+    """Validation episodes."""
+    test: int = 1000
+    """Test episodes."""
+    seeds: tuple[int, int, int] = (1, 2, 3)
+    """Seeds of the train, valid and test splits."""
+    eps: float = 0.5
+    """Epsilon of the epsilon-greedy warm-start policy."""
+    policy: Literal["scripted", "random"] = "scripted"
+    """Warm-start policy: the game's scripted RAM controller, or uniform random."""
+    workers: int = 1
+    """Worker processes (results do not depend on it)."""
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    run: str = ""
+    """Run folder written by `actionbind train`."""
+    data: str = ""
+    """Eval dataset (default: the run's eval_data)."""
+    horizons: tuple[int, ...] = (1, 5, 10)
+    """Rollout lengths to rank at."""
+    ks: tuple[int, ...] = (1, 5, 10)
+    """Report Hits@k for these k."""
+    dedup: Literal["none", "mask", "rank1"] = "none"
+    """Dedup of candidates with the target's state id: none (grid worlds), mask (Atari default), rank1."""
+    ties: Literal["optimistic", "pessimistic"] = "optimistic"
+    """Tie rule: optimistic (the positive wins ties, as the paper's code) or pessimistic."""
+    negatives: int = 0
+    """Rank against this many random negatives per target (0: all other eval episodes)."""
+    correlation: bool = True
+    """Also compute slot correlation over every eval frame."""
+    embeddings: str = ""
+    """Save predicted/target/all embeddings to this .npz file."""
+    weights: str = "model.safetensors"
+    """Weights file in the run folder (model.safetensors: selected; last.safetensors: last epoch)."""
+    batch: int = 1000
+    """Episodes per forward batch."""
+    device: str = "auto"
+    """auto, cpu or cuda."""
+    precision: Precision = "fp32"
+    """Numerics of the forward passes (distances are always fp32)."""

@@ -1,0 +1,103 @@
+"""In-memory training transitions and evaluation paths, gathered by index tensors.
+
+Frames stay uint8 (CHW) in one contiguous tensor; a batch is a gather plus one conversion to float in
+[0, 1]. There is no per-item Python work in the training loop. Actions are encoded once at load time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from actionbind.data.hdf5 import Episodes
+from actionbind.envs.gridworld import NUM_OBJECTS, position_action
+from actionbind.errors import ActionbindError
+
+
+def num_actions(ep: Episodes) -> int:
+    """Size of the dataset's discrete action space (attribute ``num_actions``; Atari files default to 6)."""
+    if "num_actions" in ep.attrs:
+        return int(ep.attrs["num_actions"])
+    return 6 if "ram" in ep.extras else 4 * NUM_OBJECTS
+
+
+def encode_actions(ep: Episodes, encoding: str) -> np.ndarray:
+    """float32 [E, T, A]: ``position`` (the 14-dim grid-world vector) or ``onehot``."""
+    if encoding == "position":
+        if "positions" not in ep.extras:
+            raise ActionbindError(f"{ep.path}: action_encoding 'position' needs object positions, "
+                                  "which this dataset does not store (use onehot)")
+        return position_action(ep.actions, ep.extras["positions"][:, :-1])
+    if encoding == "onehot":
+        n = num_actions(ep)
+        if ep.actions.min() < 0 or ep.actions.max() >= n:
+            raise ActionbindError(f"{ep.path}: actions outside 0..{n - 1}")
+        return np.eye(n, dtype=np.float32)[ep.actions]
+    raise ActionbindError(f"unknown action encoding {encoding!r}; expected position or onehot")
+
+
+def frames_chw(ep: Episodes) -> torch.Tensor:
+    """uint8 [E, F, C, H, W] (converted once from HWC when needed)."""
+    frames = torch.from_numpy(ep.frames)
+    if ep.attrs.get("frame_layout", "HWC") == "HWC":
+        frames = frames.permute(0, 1, 4, 2, 3).contiguous()
+    return frames
+
+
+class FrameStore:
+    """All frames of a dataset as uint8 [E*F, C, H, W]; observations are stacks of consecutive frames."""
+
+    def __init__(self, ep: Episodes, device: str | torch.device = "cpu"):
+        f = frames_chw(ep)                                       # [E, F, C, H, W]
+        self.E, self.F = f.shape[:2]
+        self.frames = f.reshape(self.E * self.F, *f.shape[2:]).to(device)  # [E*F, C, H, W]
+        self.stack = ep.frame_stack
+        self.device = torch.device(device)
+
+    def obs(self, frame_index: torch.Tensor) -> torch.Tensor:
+        """Observations starting at frame indices [B] -> float [B, C*stack, H, W] in [0, 1]."""
+        if self.stack == 1:
+            x = self.frames[frame_index]
+        else:
+            x = torch.cat([self.frames[frame_index + s] for s in range(self.stack)], 1)
+        return x.float().div_(255.0)
+
+    def obs_at(self, episode: torch.Tensor, t: int | torch.Tensor) -> torch.Tensor:
+        return self.obs(episode * self.F + t)
+
+
+class TransitionSet:
+    """Training samples (obs_t, action_t, obs_t+1) over every step t of every episode."""
+
+    def __init__(self, ep: Episodes, action_encoding: str, device: str | torch.device = "cpu"):
+        self.store = FrameStore(ep, device)
+        T = ep.steps
+        acts = encode_actions(ep, action_encoding)               # [E, T, A]
+        self.actions = torch.from_numpy(acts.reshape(-1, acts.shape[-1])).to(device)  # [E*T, A]
+        e, t = np.divmod(np.arange(ep.num_episodes * T), T)
+        self.base = torch.from_numpy(e * self.store.F + t).to(device)  # [E*T] frame index of obs_t
+        self.action_dim = acts.shape[-1]
+        self.channels = ep.channels
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+    def batch(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        f = self.base[idx]
+        return self.store.obs(f), self.actions[idx], self.store.obs(f + 1)
+
+
+class PathSet:
+    """Evaluation paths: obs_0, the actions a_0..a_{T-1}, and every later observation and state id."""
+
+    def __init__(self, ep: Episodes, action_encoding: str, device: str | torch.device = "cpu"):
+        self.store = FrameStore(ep, device)
+        self.actions = torch.from_numpy(encode_actions(ep, action_encoding)).to(device)  # [E, T, A]
+        self.state_ids = ep.state_ids                            # [E, T+1, ...] or None
+        self.steps = ep.steps
+        self.num_episodes = ep.num_episodes
+        self.channels = ep.channels
+        self.action_dim = self.actions.shape[-1]
+
+    def obs(self, episodes: torch.Tensor, t: int) -> torch.Tensor:
+        return self.store.obs_at(episodes, t)

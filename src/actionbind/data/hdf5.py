@@ -1,0 +1,231 @@
+"""Episode datasets on disk: one HDF5 file per dataset, uint8 observations, ground truth beside them.
+
+Layout (format ``actionbind-episodes``, version 1). ``E`` episodes of ``T`` recorded steps each::
+
+    /frames     uint8  [E, F, *frame_shape]   F = T + frame_stack; frame_layout "HWC" or "CHW"
+    /actions    int64  [E, T]                 raw env actions (grid worlds: 0..19; Atari: 0..5)
+    /positions  int8   [E, T + 1, K, 2]       grid worlds: [row, col] of every object in obs t
+    /ram        uint8  [E, T + 1, 128]        Atari: RAM when obs t is current (the state id)
+
+Observation ``t`` of an episode is the channel-wise concatenation of ``frames[t : t + frame_stack]``
+(``frame_stack`` is 1 for the grid worlds and 2 for Atari, order [previous, current]). Optional datasets
+(``positions``, ``ram``, or any other array with a leading ``[E, T+1]``) are ground truth; the attribute
+``state_id`` names the one used as the state id for ranking dedup.
+
+File attributes: ``format``, ``format_version``, ``env_id``, ``seed``, ``episodes``, ``steps``,
+``frame_stack``, ``frame_layout``, ``state_id``, ``actionbind_version``, ``versions`` (JSON of library
+versions), ``created`` and any extra attributes of the collector (``render_type``, ``warmstart``, ...).
+
+Writes go to ``<path>.partial`` and are renamed into place only when complete, so an interrupted
+collection never leaves a file that looks finished.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from actionbind import __version__
+from actionbind.errors import ActionbindError
+
+FORMAT = "actionbind-episodes"
+FORMAT_VERSION = 1
+REQUIRED = ("frames", "actions")
+
+
+def library_versions() -> dict[str, str]:
+    """Versions of the libraries that shape the data (recorded in every file and run)."""
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for name in ("numpy", "gymnasium", "matplotlib", "pillow", "h5py", "torch", "ale-py", "pybullet"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+class EpisodeWriter:
+    """Append episodes to ``<path>.partial``; ``close()`` renames the file into place.
+
+    Used as a context manager: on an exception the partial file is removed and ``path`` is untouched.
+    """
+
+    def __init__(self, path: str | os.PathLike, *, env_id: str, seed: int, steps: int,
+                 frame_shape: tuple[int, ...], frame_layout: str = "HWC", frame_stack: int = 1,
+                 extras: dict[str, tuple[tuple[int, ...], Any]] | None = None,
+                 state_id: str = "", attrs: dict[str, Any] | None = None, expected_episodes: int = 0):
+        if frame_layout not in ("HWC", "CHW"):
+            raise ActionbindError(f"frame_layout must be 'HWC' or 'CHW', got {frame_layout!r}")
+        self.path = Path(path)
+        self.tmp = self.path.with_name(self.path.name + ".partial")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.steps = steps
+        self.count = 0
+        self._file = h5py.File(self.tmp, "w")
+        f = self._file
+        chunk = max(1, min(16, expected_episodes or 16))
+        nframes = steps + frame_stack
+        f.create_dataset("frames", shape=(0, nframes, *frame_shape), maxshape=(None, nframes, *frame_shape),
+                         dtype=np.uint8, chunks=(chunk, nframes, *frame_shape))
+        f.create_dataset("actions", shape=(0, steps), maxshape=(None, steps), dtype=np.int64,
+                         chunks=(max(chunk, 256), steps))
+        self._extras = dict(extras or {})
+        for name, (shape, dtype) in self._extras.items():
+            f.create_dataset(name, shape=(0, steps + 1, *shape), maxshape=(None, steps + 1, *shape),
+                             dtype=dtype, chunks=(max(chunk, 64), steps + 1, *shape))
+        meta = {
+            "format": FORMAT, "format_version": FORMAT_VERSION, "env_id": env_id, "seed": int(seed),
+            "steps": int(steps), "frame_stack": int(frame_stack), "frame_layout": frame_layout,
+            "state_id": state_id, "actionbind_version": __version__,
+            "versions": json.dumps(library_versions()), "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        }
+        meta.update(attrs or {})
+        for k, v in meta.items():
+            f.attrs[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
+
+    def append(self, frames: np.ndarray, actions: np.ndarray, **extras: np.ndarray) -> None:
+        """Append a block of ``n`` episodes (leading axis ``n``) or a single episode (no leading axis)."""
+        f = self._file
+        frames = np.asarray(frames)
+        if frames.ndim == f["frames"].ndim - 1:
+            frames, actions = frames[None], np.asarray(actions)[None]
+            extras = {k: np.asarray(v)[None] for k, v in extras.items()}
+        n = frames.shape[0]
+        if frames.dtype != np.uint8 or frames.shape[1:] != f["frames"].shape[1:]:
+            raise ActionbindError(f"frames must be uint8 {f['frames'].shape[1:]}, got {frames.dtype} {frames.shape[1:]}")
+        if set(extras) != set(self._extras):
+            raise ActionbindError(f"episode extras {sorted(extras)} do not match the declared {sorted(self._extras)}")
+        for name, arr in [("frames", frames), ("actions", actions), *extras.items()]:
+            ds = f[name]
+            ds.resize(self.count + n, axis=0)
+            ds[self.count:self.count + n] = arr
+        self.count += n
+
+    def set_attrs(self, **attrs: Any) -> None:
+        for k, v in attrs.items():
+            self._file.attrs[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
+
+    def close(self) -> Path:
+        """Finish the file and move it into place."""
+        self._file.attrs["episodes"] = self.count
+        self._file.close()
+        os.replace(self.tmp, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        try:
+            self._file.close()
+        finally:
+            self.tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> "EpisodeWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+@dataclass
+class Episodes:
+    """A dataset held in memory: uint8 frames plus ground truth, exactly as stored."""
+
+    path: Path
+    frames: np.ndarray          # uint8 [E, F, *frame_shape]
+    actions: np.ndarray         # int64 [E, T]
+    extras: dict[str, np.ndarray] = field(default_factory=dict)  # e.g. positions [E, T+1, K, 2]
+    attrs: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def num_episodes(self) -> int:
+        return self.frames.shape[0]
+
+    @property
+    def steps(self) -> int:
+        return self.actions.shape[1]
+
+    @property
+    def frame_stack(self) -> int:
+        return int(self.attrs.get("frame_stack", 1))
+
+    @property
+    def channels(self) -> int:
+        """Channels of one model observation (frame channels x frame stack)."""
+        c = self.frames.shape[-1] if self.attrs.get("frame_layout", "HWC") == "HWC" else self.frames.shape[2]
+        return c * self.frame_stack
+
+    @property
+    def state_ids(self) -> np.ndarray | None:
+        """[E, T+1, ...] ground-truth state ids (positions or RAM), or None."""
+        key = self.attrs.get("state_id", "")
+        return self.extras.get(key) if key else None
+
+
+def _decode(v: Any) -> Any:
+    if isinstance(v, bytes):
+        v = v.decode()
+    if isinstance(v, str) and v[:1] in "[{":
+        try:
+            return json.loads(v)
+        except json.JSONDecodeError:
+            return v
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def read_attrs(path: str | os.PathLike) -> dict[str, Any]:
+    """The attributes of a dataset file, validated to be an actionbind dataset."""
+    with _open(path) as f:
+        return {k: _decode(v) for k, v in f.attrs.items()}
+
+
+def _open(path: str | os.PathLike) -> h5py.File:
+    p = Path(path)
+    if not p.exists():
+        partial = p.with_name(p.name + ".partial")
+        hint = f" (an unfinished collection left {partial.name})" if partial.exists() else ""
+        raise ActionbindError(f"dataset not found: {p}{hint}")
+    try:
+        f = h5py.File(p, "r")
+    except OSError as e:
+        raise ActionbindError(f"{p} is not a readable HDF5 file ({e.__class__.__name__}: {e})") from None
+    if _decode(f.attrs.get("format")) != FORMAT:
+        f.close()
+        raise ActionbindError(f"{p} is not an actionbind dataset (attribute format != {FORMAT!r})")
+    missing = [k for k in REQUIRED if k not in f]
+    if missing:
+        f.close()
+        raise ActionbindError(f"{p} is missing dataset(s) {missing}")
+    return f
+
+
+def load_episodes(path: str | os.PathLike, max_episodes: int | None = None) -> Episodes:
+    """Load a whole dataset into memory, frames staying uint8."""
+    with _open(path) as f:
+        n = f["frames"].shape[0] if max_episodes is None else min(max_episodes, f["frames"].shape[0])
+        try:
+            frames = f["frames"][:n]
+            actions = f["actions"][:n].astype(np.int64)
+            extras = {k: f[k][:n] for k in f.keys() if k not in REQUIRED}
+        except OSError as e:
+            raise ActionbindError(f"{path}: corrupt dataset ({e})") from None
+        attrs = {k: _decode(v) for k, v in f.attrs.items()}
+    if frames.dtype != np.uint8:
+        raise ActionbindError(f"{path}: frames must be uint8, found {frames.dtype}")
+    T = actions.shape[1]
+    if frames.shape[1] != T + int(attrs.get("frame_stack", 1)):
+        raise ActionbindError(f"{path}: frames hold {frames.shape[1]} per episode, expected steps+frame_stack")
+    return Episodes(Path(path), frames, actions, extras, attrs)

@@ -1,0 +1,21 @@
+"""Environments, registered with Gymnasium under the ``actionbind/`` namespace on import.
+
+| id | env | episode length |
+|---|---|---|
+| ``actionbind/ShapesTrain-v0`` / ``actionbind/ShapesEval-v0`` | 2D Shapes | 100 / 10 steps |
+| ``actionbind/CubesTrain-v0`` / ``actionbind/CubesEval-v0`` | 3D Cubes | 100 / 10 steps |
+"""
+
+from gymnasium.envs.registration import register, registry
+
+GRIDWORLD_IDS = {
+    "actionbind/ShapesTrain-v0": ("shapes", 100),
+    "actionbind/ShapesEval-v0": ("shapes", 10),
+    "actionbind/CubesTrain-v0": ("cubes", 100),
+    "actionbind/CubesEval-v0": ("cubes", 10),
+}
+
+for _id, (_render, _steps) in GRIDWORLD_IDS.items():
+    if _id not in registry:
+        register(id=_id, entry_point="actionbind.envs.gridworld:GridWorld", max_episode_steps=_steps,
+                 kwargs={"render_type": _render})

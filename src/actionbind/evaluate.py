@@ -1,0 +1,135 @@
+"""Evaluation driver: multi-step ranking (Hits@k, MRR) and slot correlation of a trained run.
+
+For each horizon h the source is obs_0 of every eval episode, the model rolls out the ground-truth actions
+a_0..a_{h-1} (hard attention re-selects its slot at every step), and the target is the encoding of obs_h.
+One rollout to the largest horizon serves all horizons; targets and the slot-correlation states come from one
+encoding of every frame. Ranking is over the whole eval set (``cswm.md`` §11-12).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from actionbind.data.datasets import PathSet
+from actionbind.data.hdf5 import load_episodes
+from actionbind.errors import ActionbindError
+from actionbind.metrics.correlation import slot_correlation
+from actionbind.metrics.ranking import duplicate_pairs, positive_ranks, ranking_metrics
+from actionbind.models.world_model import WorldModel
+from actionbind.precision import autocast, resolve_device, resolve_precision
+from actionbind import runs
+
+
+@torch.no_grad()
+def encode_all(model: WorldModel, paths: PathSet, batch: int, device, precision: str) -> torch.Tensor:
+    """Slots of every observation of every episode: [E, T+1, K, D] fp32 on the CPU."""
+    E, T = paths.num_episodes, paths.steps
+    out = torch.empty(E, T + 1, model.cfg.num_slots, model.cfg.embed_dim)
+    for s in range(0, E, batch):
+        ep = torch.arange(s, min(E, s + batch), device=paths.store.device)
+        for t in range(T + 1):
+            with autocast(device, precision):
+                out[s:s + len(ep), t] = model.encode(paths.obs(ep, t).to(device)).float().cpu()
+    return out
+
+
+@torch.no_grad()
+def rollout_all(model: WorldModel, z0: torch.Tensor, actions: torch.Tensor, horizons: Sequence[int],
+                batch: int, device, precision: str) -> dict[int, torch.Tensor]:
+    """Predicted slots after h steps for each horizon: {h: [E, K, D]}."""
+    H = max(horizons)
+    preds = {h: torch.empty_like(z0) for h in horizons}
+    for s in range(0, len(z0), batch):
+        z = z0[s:s + batch].to(device)
+        a = actions[s:s + batch].to(device)
+        for t in range(H):
+            with autocast(device, precision):
+                z = model.step(z, a[:, t]).float()
+            if t + 1 in preds:
+                preds[t + 1][s:s + len(z)] = z.cpu()
+    return preds
+
+
+def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] = (1, 5, 10),
+             ks: Sequence[int] = (1, 5, 10), dedup: str = "none", ties: str = "optimistic", negatives: int = 0,
+             correlation: bool = True, batch: int = 1000, device: str = "auto", precision: str = "fp32",
+             embeddings: str | Path | None = None, weights: str = "model.safetensors",
+             save: bool = True) -> dict:
+    """Evaluate a run folder on an eval dataset; returns (and saves to ``eval.json``) the results."""
+    t0 = time.perf_counter()
+    dev = resolve_device(device)
+    prec = resolve_precision(precision, dev)
+    model, cfg = runs.load_model(run_dir, weights, device=str(dev))
+    ep = load_episodes(data)
+    paths = PathSet(ep, cfg.action_encoding)
+    from actionbind.train import check_data_fits
+    check_data_fits(cfg, paths.channels, paths.action_dim, ep.frames.shape[-2], str(data))
+    if max(horizons) > paths.steps:
+        raise ActionbindError(f"{data}: episodes have {paths.steps} steps, horizon {max(horizons)} requested")
+    if dedup != "none" and paths.state_ids is None:
+        raise ActionbindError(f"{data}: dedup={dedup!r} needs state ids, which this dataset does not store")
+    ids_all = paths.state_ids
+    del ep
+
+    z_all = encode_all(model, paths, batch, dev, prec)                # [E, T+1, K, D]
+    t_enc = time.perf_counter() - t0
+    preds = rollout_all(model, z_all[:, 0], paths.actions, horizons, batch, dev, prec)
+    results: dict = {"run": str(run_dir), "data": str(data), "episodes": paths.num_episodes, "dedup": dedup,
+                     "ties": ties, "negatives": negatives or paths.num_episodes - 1, "precision": prec,
+                     "device": str(dev), "horizons": {}}
+    for h in horizons:
+        ids = ids_all[:, h] if ids_all is not None else None
+        ranks = positive_ranks(z_all[:, h], preds[h], ids=ids, dedup=dedup, ties=ties, negatives=negatives)
+        res = ranking_metrics(ranks, ks)
+        if ids is not None:
+            res["duplicate_pairs"] = duplicate_pairs(ids)
+        results["horizons"][str(h)] = res
+    if correlation:
+        results["slot_correlation"] = slot_correlation(z_all.reshape(-1, *z_all.shape[2:]).numpy())
+    results["seconds"] = time.perf_counter() - t0
+    results["encode_seconds"] = t_enc
+    if embeddings:
+        arrays = {"z_all": z_all.numpy()}
+        arrays.update({f"pred_{h}": preds[h].numpy() for h in horizons})
+        arrays.update({f"target_{h}": z_all[:, h].numpy() for h in horizons})
+        if ids_all is not None:
+            arrays["state_ids"] = ids_all
+        _save_npz(embeddings, arrays)
+    if save:
+        runs.atomic_write_text(Path(run_dir) / "eval.json", json.dumps(results, indent=2))
+        runs.append_jsonl(Path(run_dir) / "metrics.jsonl", {"eval": results})
+    return results
+
+
+def _save_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
+    path = Path(path)
+    if path.suffix != ".npz":
+        path = path.with_suffix(".npz")
+
+    def w(tmp: str) -> None:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, **arrays)
+    runs.atomic_write(path, w)
+
+
+def format_table(rows: dict[str, dict], horizons: Sequence[int] = (1, 5, 10)) -> str:
+    """A plain-text table of Hits@1 / MRR (in %) per horizon and slot correlation, one row per result."""
+    head = ["model"] + [f"{h}-step {m}" for h in horizons for m in ("H@1", "MRR")] + ["slot corr."]
+    lines = [head]
+    for name, r in rows.items():
+        cells = [name]
+        for h in horizons:
+            hr = r["horizons"].get(str(h), {})
+            cells += [f"{100 * hr['hits@1']:.1f}" if hr else "-", f"{100 * hr['mrr']:.1f}" if hr else "-"]
+        sc = r.get("slot_correlation")
+        cells.append("-" if sc is None else f"{sc:.2f}")
+        lines.append(cells)
+    widths = [max(len(row[i]) for row in lines) for i in range(len(head))]
+    fmt = lambda row: "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(row, widths)))
+    return "\n".join([fmt(lines[0]), "  ".join("-" * w for w in widths)] + [fmt(r) for r in lines[1:]])

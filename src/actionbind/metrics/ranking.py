@@ -1,0 +1,103 @@
+"""Ranking metrics of C-SWM evaluation: Hits@k and MRR (Kipf et al., 2020, §4; Biza et al., 2022, §4).
+
+Rows are targets, columns predictions: for target i the candidates are all N predictions, and
+``d[i, j] = sum_c (tgt_i[c] - pred_j[c])**2`` is computed from direct differences in float32, so that exact
+ties are those of the original code. The 0-based rank of the positive is the number of candidates strictly
+closer than it (``optimistic`` ties: the positive wins every tie, as the original stable sort does);
+``pessimistic`` counts every other candidate at distance <= d[i, i].
+
+Dedup by state id (the ground-truth state of each target):
+``mask`` drops every candidate j != i whose id equals id_i before ranking (the paper's wording);
+``rank1`` ranks without masking but counts a row as a hit when its top-1 candidate is such a duplicate
+(the negative-sampling code); ``none`` ignores ids.
+
+Everything is chunked over rows: memory is O(chunk * N * C), never N x N x C.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, Sequence
+
+import numpy as np
+import torch
+
+Dedup = Literal["none", "mask", "rank1"]
+
+
+def state_index(ids: np.ndarray | torch.Tensor) -> np.ndarray:
+    """One int64 per row such that rows are equal iff their state ids are equal ([N, ...] -> [N])."""
+    flat = np.ascontiguousarray(np.asarray(ids).reshape(len(ids), -1))
+    return np.unique(flat, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
+
+
+def positive_ranks(targets: np.ndarray | torch.Tensor, preds: np.ndarray | torch.Tensor, *,
+                   ids: np.ndarray | torch.Tensor | None = None, dedup: Dedup = "none",
+                   ties: Literal["optimistic", "pessimistic"] = "optimistic",
+                   negatives: int = 0, seed: int = 0, chunk: int = 256) -> np.ndarray:
+    """0-based rank of each target's own prediction among the candidates. Returns int64 [N].
+
+    ``negatives`` > 0 ranks against a random subset of that many other predictions per target (drawn with
+    ``seed``) instead of all N - 1.
+    """
+    tgt = torch.as_tensor(np.asarray(targets), dtype=torch.float32).flatten(1)   # [N, C]
+    pred = torch.as_tensor(np.asarray(preds), dtype=torch.float32).flatten(1)    # [N, C]
+    if tgt.shape != pred.shape:
+        raise ValueError(f"targets {tuple(tgt.shape)} and predictions {tuple(pred.shape)} differ in shape")
+    N = tgt.shape[0]
+    if dedup not in ("none", "mask", "rank1"):
+        raise ValueError(f"dedup must be none, mask or rank1, got {dedup!r}")
+    uid = None
+    if dedup != "none":
+        if ids is None:
+            raise ValueError("dedup needs state ids")
+        uid = torch.as_tensor(state_index(ids))                                   # [N] one int per state
+    gen = np.random.default_rng(seed)
+    ranks = np.empty(N, dtype=np.int64)
+    for start in range(0, N, chunk):
+        rows = torch.arange(start, min(N, start + chunk))
+        r = len(rows)
+        if negatives:
+            if negatives >= N:
+                raise ValueError(f"negatives={negatives} must be below the number of targets {N}")
+            # Sample j != i by drawing from N-1 and shifting past i.
+            draws = torch.as_tensor(np.stack([gen.choice(N - 1, negatives, replace=False) for _ in range(r)]))
+            cand = draws + (draws >= rows[:, None]).long()                        # [r, n]
+            cand = torch.cat([rows[:, None], cand], 1)                            # [r, 1+n], positive first
+        else:
+            cand = torch.arange(N).expand(r, N)                                   # [r, N]
+        d = (tgt[rows][:, None, :] - pred[cand]).pow(2).sum(-1)                   # [r, n_cand]
+        # The positive's distance is read from the same tensor, so it is bit-identical to its column.
+        d_pos = (d[:, :1] if negatives else d.gather(1, rows[:, None]))            # [r, 1]
+        other = cand != rows[:, None]                                             # [r, n_cand]
+        if dedup == "mask":
+            other &= uid[cand] != uid[rows][:, None]
+        closer = (d < d_pos) if ties == "optimistic" else (d <= d_pos)
+        rank = (closer & other).sum(1)                                            # [r]
+        if dedup == "rank1":
+            top = cand.gather(1, d.argmin(1, keepdim=True))[:, 0]                 # [r] first index on ties
+            dup_hit = (rank > 0) & (uid[top] == uid[rows])
+            rank = torch.where(dup_hit, torch.zeros_like(rank), rank)
+        ranks[start:start + r] = rank.numpy()
+    return ranks
+
+
+def hits_at(ranks: np.ndarray, k: int) -> float:
+    """Fraction of targets whose positive is among the top k."""
+    return float(np.mean(np.asarray(ranks) < k))
+
+
+def mrr(ranks: np.ndarray) -> float:
+    """Mean reciprocal rank (ranks 0-based)."""
+    return float(np.mean(1.0 / (np.asarray(ranks, dtype=np.float64) + 1.0)))
+
+
+def ranking_metrics(ranks: np.ndarray, ks: Sequence[int] = (1, 5, 10)) -> dict[str, float]:
+    out = {f"hits@{k}": hits_at(ranks, k) for k in ks}
+    out["mrr"] = mrr(ranks)
+    return out
+
+
+def duplicate_pairs(ids: np.ndarray) -> int:
+    """Number of unordered pairs i < j of targets that share a state id."""
+    _, counts = np.unique(state_index(ids), return_counts=True)
+    return int((counts * (counts - 1) // 2).sum())

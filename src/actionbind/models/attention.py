@@ -1,0 +1,32 @@
+"""Action attention (Biza et al., 2022, §3, Eq. 3-5): which slot does the action act on?
+
+Keys come from each slot, the query from the action; the weights are a softmax over the K slots of the
+scaled dot products, ``alpha = softmax_k(<key(z_k), query(a)> / sqrt(512))``. Soft attention also uses a
+value MLP on the action (slot k receives ``alpha_k * value(a)``); hard attention does not.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from actionbind.models.encoders import full_precision, mlp
+
+
+class ActionAttention(nn.Module):
+    def __init__(self, embed_dim: int, action_dim: int, hidden: int = 512, key_dim: int = 512,
+                 value_dim: int | None = 512):
+        super().__init__()
+        self.key = mlp(embed_dim, hidden, key_dim)
+        self.query = mlp(action_dim, hidden, key_dim)
+        self.value = mlp(action_dim, hidden, value_dim) if value_dim else None
+        self.scale = 1.0 / math.sqrt(key_dim)
+
+    def weights(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Attention over slots: z [B, K, D], action [B, A] -> alpha [B, K] fp32, rows sum to one."""
+        k = self.key(z)                                         # [B, K, Dk]
+        q = self.query(action)                                  # [B, Dk]
+        logits = torch.einsum("bkd,bd->bk", full_precision(k), full_precision(q)) * self.scale  # [B, K]
+        return torch.softmax(logits, dim=-1)                    # [B, K]

@@ -1,0 +1,72 @@
+"""Object extractors and the object MLP: the C-SWM encoder E (Kipf et al., 2020, §2.1; Biza et al., 2022, §3).
+
+An image [B, C, H, W] becomes K feature maps, one per slot (channel k is slot k's map, sigmoid output), and a
+shared MLP turns each flattened map into a D-dim slot embedding. Layer order is Conv -> BatchNorm -> activation
+everywhere (``shared/spec/cswm.md`` §1).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+def mlp(inp: int, hidden: int, out: int) -> nn.Sequential:
+    """The three-Linear block used throughout C-SWM: Linear-ReLU-Linear-LayerNorm-ReLU-Linear."""
+    return nn.Sequential(nn.Linear(inp, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.LayerNorm(hidden),
+                         nn.ReLU(), nn.Linear(hidden, out))
+
+
+def object_extractor(kind: str, in_channels: int, num_slots: int, hidden: int = 32) -> nn.Sequential:
+    """CNN from an image to K slot maps. ``kind``: small (5x5 maps), medium (10x10) or large (full size)."""
+    if kind == "small":
+        return nn.Sequential(nn.Conv2d(in_channels, hidden, 10, stride=10), nn.BatchNorm2d(hidden), nn.ReLU(),
+                             nn.Conv2d(hidden, num_slots, 1), nn.Sigmoid())
+    if kind == "medium":
+        return nn.Sequential(nn.Conv2d(in_channels, hidden, 9, padding=4), nn.BatchNorm2d(hidden),
+                             nn.LeakyReLU(0.01), nn.Conv2d(hidden, num_slots, 5, stride=5), nn.Sigmoid())
+    if kind == "large":
+        layers: list[nn.Module] = []
+        for i in range(3):
+            layers += [nn.Conv2d(in_channels if i == 0 else hidden, hidden, 3, padding=1), nn.BatchNorm2d(hidden),
+                       nn.ReLU()]
+        return nn.Sequential(*layers, nn.Conv2d(hidden, num_slots, 3, padding=1), nn.Sigmoid())
+    raise ValueError(f"unknown encoder {kind!r}; expected one of small, medium, large")
+
+
+def map_size(kind: str, image_size: int) -> int:
+    """Side length of a slot map produced by ``object_extractor(kind)`` on a square image."""
+    return {"small": image_size // 10, "medium": image_size // 5, "large": image_size}[kind]
+
+
+class Encoder(nn.Module):
+    """Image -> slots. The last Linear runs in fp32 so slot embeddings never pass through bf16."""
+
+    def __init__(self, kind: str, in_channels: int, image_size: int, num_slots: int, embed_dim: int,
+                 hidden: int = 512, cnn_hidden: int = 32):
+        super().__init__()
+        self.cnn = object_extractor(kind, in_channels, num_slots, cnn_hidden)
+        side = map_size(kind, image_size)
+        self.mlp = mlp(side * side, hidden, embed_dim)
+        self.num_slots = num_slots
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        maps = self.cnn(obs)                                    # [B, K, h, w]
+        h = maps.flatten(2)                                     # [B, K, h*w]
+        h = self.mlp[:-1](h)                                    # [B, K, H]
+        last = self.mlp[-1]
+        with torch.autocast(h.device.type, enabled=False):
+            return nn.functional.linear(full_precision(h), last.weight, last.bias)  # [B, K, D] fp32
+
+
+def full_precision(x: torch.Tensor) -> torch.Tensor:
+    """Upcast half/bfloat16 tensors to fp32; leave fp32/fp64 alone."""
+    return x if x.dtype in (torch.float32, torch.float64) else x.float()
+
+
+def init_conv_xavier(module: nn.Module) -> None:
+    """C-SWM's initialisation: Xavier-uniform conv weights (gain 1), zero conv bias; the rest default."""
+    for m in module.modules():
+        if isinstance(m, nn.Conv2d):
+            nn.init.xavier_uniform_(m.weight)
+            nn.init.zeros_(m.bias)

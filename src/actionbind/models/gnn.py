@@ -1,0 +1,102 @@
+"""Transition GNN T of C-SWM (Kipf et al., 2020, §2.2), as used by Biza et al. (2022, §3).
+
+One round of message passing on the complete graph over K slots without self-edges::
+
+    agg_i = sum_{j != i} edge([z_i, z_j])          # receiver first
+    dz_i  = node([z_i, a_i, agg_i])                # a_i: the action row slot i receives
+    z'_i  = z_i + dz_i
+
+Two implementations share one set of parameters:
+
+* :meth:`TransitionGNN.reference` follows the original code: an explicit edge list, concatenated inputs,
+  full MLPs and a scatter-add over receivers.
+* The fast path (:meth:`edge_aggregate`, :meth:`node_pre`, :meth:`node_out`) is mathematically the same but
+  (1) splits the first edge Linear over [z_i, z_j] into two per-slot products added by broadcasting,
+  (2) sums the K-1 messages *before* the edge MLP's last Linear (it is affine, so
+  ``sum_j (W h_ij + b) = W sum_j h_ij + (K-1) b``), and (3) splits the node MLP's first Linear into its
+  state, action and aggregate columns, so callers can add the action's contribution ``W_a a`` per slot
+  without re-running the rest: the key to exact hard attention in two node passes instead of K GNN passes.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from actionbind.models.encoders import full_precision, mlp
+
+
+class TransitionGNN(nn.Module):
+    def __init__(self, embed_dim: int, action_dim: int, num_slots: int, hidden: int = 512):
+        super().__init__()
+        self.D, self.A, self.K, self.H = embed_dim, action_dim, num_slots, hidden
+        self.edge = mlp(2 * embed_dim, hidden, hidden) if num_slots > 1 else None
+        node_in = embed_dim + action_dim + (hidden if num_slots > 1 else 0)
+        self.node = mlp(node_in, hidden, embed_dim)
+        recv, send = zip(*[(i, j) for i in range(num_slots) for j in range(num_slots) if i != j])
+        # Edge list ordered by receiver, K-1 senders each, so messages reshape to [B, K, K-1, H].
+        self.register_buffer("recv", torch.tensor(recv, dtype=torch.long), persistent=False)
+        self.register_buffer("send", torch.tensor(send, dtype=torch.long), persistent=False)
+
+    # -- fast path -----------------------------------------------------------------------------------
+    def edge_aggregate(self, z: torch.Tensor) -> torch.Tensor | None:
+        """Summed incoming messages per slot: [B, K, D] -> [B, K, H] (None when K = 1)."""
+        if self.edge is None:
+            return None
+        lin1, _, lin2, norm, _, lin3 = self.edge
+        D, K = self.D, self.K
+        with torch.autocast(z.device.type, enabled=False):  # tiny 2D -> H products, keep fp32
+            zr = F.linear(z, lin1.weight[:, :D], lin1.bias)     # [B, K, H] receiver part (+ bias)
+            zs = F.linear(z, lin1.weight[:, D:])                # [B, K, H] sender part
+        if torch.is_autocast_enabled(z.device.type):           # run the big pair tensors in low precision
+            dtype = torch.get_autocast_dtype(z.device.type)
+            zr, zs = zr.to(dtype), zs.to(dtype)
+        pairs = (zr[:, :, None] + zs[:, None, :]).flatten(1, 2)  # [B, K*K, H] all ordered pairs
+        # Drop the diagonal with a strided view: after the first entry, rows of K+1 start at each (i, i+1).
+        pairs = pairs[:, 1:].unflatten(1, (K - 1, K + 1))[:, :, :K].reshape(-1, K * (K - 1), self.H)
+        h = torch.relu(pairs)                                   # [B, K(K-1), H] receiver-major
+        h = torch.relu(norm(lin2(h)))                           # [B, K(K-1), H]
+        h = h.unflatten(1, (K, K - 1)).sum(2)                   # [B, K, H] sum over senders
+        return F.linear(h, lin3.weight, lin3.bias * (K - 1))    # [B, K, H]
+
+    def node_pre(self, z: torch.Tensor, agg: torch.Tensor | None) -> torch.Tensor:
+        """First node Linear without the action columns: [B, K, H]."""
+        lin1 = self.node[0]
+        D, A = self.D, self.A
+        out = F.linear(z, lin1.weight[:, :D], lin1.bias)        # [B, K, H]
+        if agg is not None:
+            out = out + F.linear(agg, lin1.weight[:, D + A:])
+        return out
+
+    def action_term(self, action: torch.Tensor) -> torch.Tensor:
+        """Contribution of an action row to the first node Linear: [..., A] -> [..., H]."""
+        return F.linear(action, self.node[0].weight[:, self.D:self.D + self.A])
+
+    def node_out(self, pre: torch.Tensor) -> torch.Tensor:
+        """Rest of the node MLP from the first Linear's pre-activation: [..., H] -> [..., D] fp32."""
+        _, _, lin2, norm, _, lin3 = self.node
+        h = torch.relu(norm(lin2(torch.relu(pre))))              # [..., H]
+        with torch.autocast(h.device.type, enabled=False):
+            return F.linear(full_precision(h), lin3.weight, lin3.bias)  # [..., D] fp32
+
+    def forward(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Predicted change dz for per-slot actions [B, K, A] (or one action [B, A] shared by all slots)."""
+        pre = self.node_pre(z, self.edge_aggregate(z))          # [B, K, H]
+        act = self.action_term(action)                          # [B, K, H] or [B, H]
+        return self.node_out(pre + (act if act.dim() == 3 else act[:, None]))  # [B, K, D]
+
+    # -- reference path (the original code's structure) ---------------------------------------------
+    def reference(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """dz for per-slot actions [B, K, A], computed as the original implementation does."""
+        B, K, D = z.shape
+        flat = z.reshape(B * K, D)                              # [B*K, D]
+        a = action.reshape(B * K, -1)                           # [B*K, A]
+        if self.edge is None:
+            return self.node(torch.cat([flat, a], -1)).view(B, K, D)
+        offs = (torch.arange(B, device=z.device) * K)[:, None]
+        row = (offs + self.recv[None]).reshape(-1)              # [B*K(K-1)] receivers
+        col = (offs + self.send[None]).reshape(-1)              # [B*K(K-1)] senders
+        msg = self.edge(torch.cat([flat[row], flat[col]], -1))  # [B*K(K-1), H]
+        agg = torch.zeros(B * K, self.H, dtype=msg.dtype, device=z.device).index_add_(0, row, msg)  # [B*K, H]
+        return self.node(torch.cat([flat, a, agg.to(flat.dtype)], -1)).view(B, K, D)  # [B, K, D]

@@ -1,0 +1,58 @@
+"""Device and numeric precision: detect what the hardware does fast, never assume it.
+
+``auto`` picks bf16 autocast on CPUs with AMX or AVX512-BF16 (measured here: ~6x the fp32 matmul rate),
+bf16 AMP on CUDA GPUs that support it (fp16 with a gradient scaler otherwise), and fp32 elsewhere. Only the
+matmuls and convolutions run in reduced precision: slot embeddings, GNN outputs, attention weights, energies
+and the loss stay fp32 (the models cast at those points), which the spec's measured caution requires.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import torch
+
+from actionbind.errors import ActionbindError
+
+
+def resolve_device(name: str = "auto") -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ActionbindError(f"device {name!r} requested but CUDA is not available")
+    return torch.device(name)
+
+
+def cpu_features() -> dict[str, bool | str]:
+    cpu = torch.cpu
+    feats: dict[str, bool | str] = {"capability": torch.backends.cpu.get_cpu_capability()}
+    for name in ("amx_tile", "avx512_bf16", "avx512", "avx2"):
+        fn = getattr(cpu, f"_is_{name}_supported", None)
+        feats[name] = bool(fn()) if fn else False
+    return feats
+
+
+def fast_bf16_cpu() -> bool:
+    f = cpu_features()
+    return bool(f["amx_tile"] or f["avx512_bf16"])
+
+
+def resolve_precision(requested: str, device: torch.device) -> str:
+    """The precision actually used: fp32, bf16 or fp16."""
+    if requested not in ("auto", "fp32", "bf16", "fp16"):
+        raise ActionbindError(f"precision must be auto, fp32, bf16 or fp16, got {requested!r}")
+    if requested != "auto":
+        if requested == "fp16" and device.type == "cpu":
+            raise ActionbindError("precision fp16 is for CUDA; use bf16 or fp32 on CPU")
+        return requested
+    if device.type == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp16"
+    return "bf16" if fast_bf16_cpu() else "fp32"
+
+
+def autocast(device: torch.device, precision: str):
+    """Autocast context for the chosen precision (a no-op for fp32)."""
+    if precision == "fp32":
+        return contextlib.nullcontext()
+    dtype = torch.bfloat16 if precision == "bf16" else torch.float16
+    return torch.autocast(device.type, dtype=dtype)

@@ -1,0 +1,137 @@
+"""Run folders: everything a run needs to be understood, resumed and evaluated later.
+
+::
+
+    runs/<name>/
+        config.json          resolved TrainConfig (plus the preset it came from)
+        metadata.json        versions, git revision, host, device, precision, CPU features, timings
+        metrics.jsonl        one JSON object per epoch (and the final evaluation)
+        tb/                  TensorBoard event files
+        model.safetensors    selected weights (lowest training loss so far; final after training)
+        last.safetensors     weights at the end of the last finished epoch
+        trainer_state.pt     optimiser state, RNG states, epoch, best score (for --resume)
+        eval.json            results of `actionbind eval` / the end-of-training evaluation
+
+Every file is written to a temporary name and renamed, so a killed run never leaves a torn file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import socket
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from actionbind import __version__
+from actionbind.config import TrainConfig, to_dict, train_config_from_dict
+from actionbind.errors import ActionbindError
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    def w(tmp: str) -> None:
+        Path(tmp).write_text(text)
+    atomic_write(path, w)
+
+
+def save_weights(state: dict[str, torch.Tensor], path: str | os.PathLike) -> None:
+    tensors = {k: v.detach().cpu().contiguous() for k, v in state.items()}
+    atomic_write(path, lambda tmp: save_file(tensors, tmp))
+
+
+def save_torch(obj: Any, path: str | os.PathLike) -> None:
+    atomic_write(path, lambda tmp: torch.save(obj, tmp))
+
+
+def git_revision() -> str:
+    try:
+        here = Path(__file__).resolve().parent
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True, timeout=5)
+        if rev.returncode != 0:
+            return "unknown"
+        return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def run_metadata(**extra: Any) -> dict[str, Any]:
+    from actionbind.data.hdf5 import library_versions
+    from actionbind.precision import cpu_features
+
+    meta = {"actionbind_version": __version__, "git_revision": git_revision(), "host": socket.gethostname(),
+            "platform": platform.platform(), "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+            "cpu_features": cpu_features(), "versions": library_versions(),
+            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    meta.update(extra)
+    return meta
+
+
+def new_run_dir(cfg: TrainConfig, preset: str) -> Path:
+    name = cfg.run_name or f"{preset or 'custom'}__seed{cfg.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+    path = Path(cfg.out_dir) / name
+    if (path / "trainer_state.pt").exists():
+        raise ActionbindError(f"run folder {path} already holds a run; use --resume {path} or another run_name")
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def save_config(run_dir: Path, cfg: TrainConfig, preset: str) -> None:
+    atomic_write_text(run_dir / "config.json", json.dumps({"preset": preset, **to_dict(cfg)}, indent=2))
+
+
+def load_config(run_dir: str | os.PathLike) -> tuple[TrainConfig, str]:
+    path = Path(run_dir) / "config.json"
+    if not path.exists():
+        raise ActionbindError(f"{run_dir} is not a run folder (no config.json)")
+    try:
+        d = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ActionbindError(f"{path} is not valid JSON ({e})") from None
+    preset = d.pop("preset", "")
+    return train_config_from_dict(d), preset
+
+
+def append_jsonl(path: Path, record: dict[str, Any]) -> None:
+    with open(path, "a") as f:
+        f.write(json.dumps(record) + "\n")
+        f.flush()
+
+
+def load_model(run_dir: str | os.PathLike, weights: str = "model.safetensors", device: str = "cpu"):
+    """The world model of a run folder with its selected weights, in eval mode."""
+    from actionbind.models.world_model import WorldModel
+
+    cfg, _ = load_config(run_dir)
+    path = Path(run_dir) / weights
+    if not path.exists():
+        raise ActionbindError(f"{path} not found: the run has not finished an epoch yet")
+    model = WorldModel(cfg.model)
+    state = load_file(str(path))
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    if missing or unexpected:
+        raise ActionbindError(f"{path} does not fit the model in config.json "
+                              f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
+    return model.to(device).eval(), cfg
