@@ -130,7 +130,11 @@ def load_model(run_dir: str | os.PathLike, weights: str = "model.safetensors", d
         raise ActionbindError(f"{path} not found: the run has not finished an epoch yet")
     model = WorldModel(cfg.model)
     state = load_file(str(path))
-    missing, unexpected = model.load_state_dict(state, strict=False)
+    try:
+        missing, unexpected = model.load_state_dict(state, strict=False)
+    except RuntimeError as e:  # shape mismatch
+        first = str(e).splitlines()[1].strip() if len(str(e).splitlines()) > 1 else str(e)
+        raise ActionbindError(f"{path} does not fit the model in config.json ({first})") from None
     if missing or unexpected:
         raise ActionbindError(f"{path} does not fit the model in config.json "
                               f"(missing {missing[:3]}, unexpected {unexpected[:3]})")

@@ -48,8 +48,13 @@ def seed_everything(seed: int) -> None:
         torch.cuda.manual_seed_all(seed)
 
 
-def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, progress: bool = True) -> Path:
-    """Train a world model; returns the run folder. ``resume`` continues the run in that folder."""
+def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, progress: bool = True,
+          stop_after_epoch: int | None = None) -> Path:
+    """Train a world model; returns the run folder. ``resume`` continues the run in that folder.
+
+    ``stop_after_epoch`` ends this call after that many epochs have finished in total (the run stays
+    resumable), for time-boxed sessions.
+    """
     # -- run folder and config -----------------------------------------------------------------------
     if resume is not None:
         run_dir = Path(resume)
@@ -72,7 +77,7 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
     # -- model, optimiser, RNG -----------------------------------------------------------------------
     seed_everything(cfg.seed)
     model = WorldModel(cfg.model).to(device)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), eps=1e-8)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), eps=1e-8, fused=True)
     scaler = torch.amp.GradScaler("cuda", enabled=precision == "fp16")
     shuffle = torch.Generator().manual_seed(cfg.seed)
     negatives = np.random.default_rng(cfg.seed)
@@ -151,6 +156,8 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
         tb.add_scalar("epoch/loss", score, epoch)
         tb.add_scalar("epoch/seconds", seconds, epoch)
         tb.flush()
+        if stop_after_epoch is not None and epoch + 1 >= stop_after_epoch:
+            break
     bar.close()
     tb.close()
     return run_dir

@@ -53,7 +53,7 @@ from actionbind.errors import ActionbindError
 STEPS = 10                    # recorded steps per episode (spec §2)
 FRAME_STACK = 2               # obs = [previous, current] RGB frames (spec §4)
 FRAME_ORDER = "prev,cur"
-CHUNK_SIZE = 32               # attempts per rng chunk; part of the dataset's identity, recorded in attrs
+CHUNK_SIZE = 16               # attempts per rng chunk; part of the dataset's identity, recorded in attrs
 SPLIT_SEEDS = {"train": 1, "valid": 2, "test": 3}
 RNG_SCHEME = "chunk j: default_rng(SeedSequence(seed, spawn_key=(j,))), chunks in index order"
 
@@ -335,6 +335,8 @@ def collect_atari(game: str, out_dir: str | Path, train: int = 10000, valid: int
     A split of size 0 is not written. Returns the stats of each split by name.
     """
     get_game(game)
+    if len(seeds) != 3:
+        raise ActionbindError(f"seeds must give one seed per split (train, valid, test), got {seeds!r}")
     out_dir = Path(out_dir)
     earlier: list[np.ndarray] = []
     stats: dict[str, dict] = {}

@@ -28,5 +28,6 @@ class ActionAttention(nn.Module):
         """Attention over slots: z [B, K, D], action [B, A] -> alpha [B, K] fp32, rows sum to one."""
         k = self.key(z)                                         # [B, K, Dk]
         q = self.query(action)                                  # [B, Dk]
-        logits = torch.einsum("bkd,bd->bk", full_precision(k), full_precision(q)) * self.scale  # [B, K]
-        return torch.softmax(logits, dim=-1)                    # [B, K]
+        with torch.autocast(z.device.type, enabled=False):     # logits and weights in fp32
+            logits = torch.einsum("bkd,bd->bk", full_precision(k), full_precision(q)) * self.scale  # [B, K]
+            return torch.softmax(logits, dim=-1)                # [B, K]

@@ -34,10 +34,10 @@ class TransitionGNN(nn.Module):
         self.edge = mlp(2 * embed_dim, hidden, hidden) if num_slots > 1 else None
         node_in = embed_dim + action_dim + (hidden if num_slots > 1 else 0)
         self.node = mlp(node_in, hidden, embed_dim)
-        recv, send = zip(*[(i, j) for i in range(num_slots) for j in range(num_slots) if i != j])
-        # Edge list ordered by receiver, K-1 senders each, so messages reshape to [B, K, K-1, H].
-        self.register_buffer("recv", torch.tensor(recv, dtype=torch.long), persistent=False)
-        self.register_buffer("send", torch.tensor(send, dtype=torch.long), persistent=False)
+        pairs = [(i, j) for i in range(num_slots) for j in range(num_slots) if i != j]
+        # Edge list of the reference path, ordered by receiver (K-1 senders each).
+        self.register_buffer("recv", torch.tensor([p[0] for p in pairs], dtype=torch.long), persistent=False)
+        self.register_buffer("send", torch.tensor([p[1] for p in pairs], dtype=torch.long), persistent=False)
 
     # -- fast path -----------------------------------------------------------------------------------
     def edge_aggregate(self, z: torch.Tensor) -> torch.Tensor | None:

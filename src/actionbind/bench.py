@@ -1,0 +1,204 @@
+"""``actionbind bench``: throughput, FLOPs and speed-ups of the fast paths over their references.
+
+Everything is measured side by side in one process on this machine:
+
+* the matmul peak of the machine in fp32 and in the reduced precision (a large square matmul);
+* per model (copy / soft / hard) and encoder (small / large): ms per training step (forward, backward,
+  Adam), transitions per second, matmul+conv FLOPs per step (``torch.utils.flop_counter``), achieved FLOP/s
+  and its fraction of the peak of the same precision;
+* the reference implementation (the original code's structure: edge list + scatter-add, K full GNN passes
+  for hard attention, fp32, unfused Adam) against the fast path in fp32 and in the automatic precision;
+* evaluation of a 10000-episode Shapes eval set at 1/5/10 steps plus slot correlation;
+* Cubes frames per second, fast renderer against the matplotlib reference, with their pixel difference.
+
+This is a benchmark, not a test: numbers depend on the machine and on what else runs on it.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from actionbind.config import ModelConfig, TrainConfig
+from actionbind.models.loss import contrastive_loss
+from actionbind.models.world_model import WorldModel
+from actionbind.precision import autocast, resolve_precision
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    models: tuple[str, ...] = ("copy", "soft", "hard")
+    """Bindings to benchmark."""
+    encoders: tuple[str, ...] = ("small", "large")
+    """Encoders to benchmark (small: Shapes, large: Cubes)."""
+    batch: int = 1024
+    """Batch size for the small encoder (the paper's 1024)."""
+    large_batch: int = 256
+    """Batch size for the large encoder."""
+    steps: int = 5
+    """Timed training steps per measurement (after 2 warm-up steps)."""
+    reference: bool = True
+    """Also time the reference implementation (slow: seconds per step)."""
+    reference_steps: int = 2
+    """Timed steps for the reference implementation."""
+    precision: str = "auto"
+    """Reduced precision to compare against fp32 (auto: what training would use)."""
+    eval_episodes: int = 10000
+    """Episodes of the synthetic Shapes eval set timed by the evaluation benchmark (0: skip)."""
+    cubes_frames: int = 200
+    """Random Cubes states rendered by both renderers (0: skip)."""
+    threads: int = 0
+    """torch threads (0: default)."""
+    out: str = ""
+    """Also write the results as JSON to this file."""
+
+
+def matmul_peak(dtype: torch.dtype, n: int = 2048, reps: int = 10) -> float:
+    """Achieved FLOP/s of an n x n x n matmul in ``dtype`` (best of ``reps``)."""
+    a, b = torch.randn(n, n).to(dtype), torch.randn(n, n).to(dtype)
+    a @ b
+    best = float("inf")
+    for _ in range(reps):
+        t = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - t)
+    return 2 * n ** 3 / best
+
+
+def _batch(cfg: ModelConfig, B: int):
+    g = torch.Generator().manual_seed(0)
+    obs = torch.rand(B, cfg.in_channels, 50, 50, generator=g)
+    nxt = torch.rand(B, cfg.in_channels, 50, 50, generator=g)
+    a = torch.zeros(B, cfg.action_dim)
+    r = torch.arange(B)
+    a[r, torch.randint(0, 5, (B,), generator=g)] = 1
+    a[r, 5 + torch.randint(0, 5, (B,), generator=g)] = 1
+    a[r, 10 + torch.randint(0, 4, (B,), generator=g)] = 1
+    return obs, a, nxt, torch.randperm(B, generator=g)
+
+
+def time_train_step(cfg: ModelConfig, B: int, precision: str, reference: bool, steps: int) -> dict:
+    """ms per step and FLOPs per step of one configuration."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    torch.manual_seed(0)
+    model = WorldModel(cfg)
+    opt = torch.optim.Adam(model.parameters(), lr=5e-4, fused=not reference)
+    obs, a, nxt, perm = _batch(cfg, B)
+    dev = torch.device("cpu")
+
+    def step():
+        with autocast(dev, precision):
+            loss, _ = contrastive_loss(model, obs, a, nxt, perm, reference=reference)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    with FlopCounterMode(display=False) as fc:
+        step()
+    flops = fc.get_total_flops()
+    step()
+    t = time.perf_counter()
+    for _ in range(steps):
+        step()
+    sec = (time.perf_counter() - t) / steps
+    return {"ms_per_step": 1000 * sec, "transitions_per_s": B / sec, "flops_per_step": flops,
+            "flop_per_s": flops / sec}
+
+
+def bench_training(cfg: BenchConfig, precision: str, peaks: dict) -> list[dict]:
+    rows = []
+    for enc in cfg.encoders:
+        B = cfg.batch if enc == "small" else cfg.large_batch
+        for binding in cfg.models:
+            mcfg = ModelConfig(binding=binding, encoder=enc)
+            variants = [("fast", precision, False), ("fast", "fp32", False)]
+            if cfg.reference:
+                variants.append(("reference", "fp32", True))
+            for path, prec, ref in dict.fromkeys(variants):
+                r = time_train_step(mcfg, B, prec, ref, cfg.reference_steps if ref else cfg.steps)
+                r.update(model=binding, encoder=enc, batch=B, path=path, precision=prec,
+                         peak_fraction=r["flop_per_s"] / peaks[prec])
+                rows.append(r)
+                print(f"  {enc:5s} {binding:4s} {path:9s} {prec:4s} {r['ms_per_step']:9.1f} ms/step "
+                      f"{r['transitions_per_s']:8.0f} tr/s {r['flops_per_step'] / 1e9:7.1f} GFLOP "
+                      f"{r['flop_per_s'] / 1e9:7.1f} GFLOP/s ({100 * r['peak_fraction']:.0f}% of peak)", flush=True)
+    return rows
+
+
+def speedups(rows: list[dict]) -> list[dict]:
+    """Throughput of each fast path over the fp32 reference of the same model and encoder."""
+    out = []
+    for r in rows:
+        if r["path"] != "fast":
+            continue
+        ref = [x for x in rows if x["path"] == "reference" and x["model"] == r["model"] and x["encoder"] == r["encoder"]]
+        if ref:
+            out.append({"model": r["model"], "encoder": r["encoder"], "precision": r["precision"],
+                        "speedup_over_fp32_reference": ref[0]["ms_per_step"] / r["ms_per_step"]})
+    return out
+
+
+def bench_eval(episodes: int, precision: str) -> dict:
+    """Seconds to evaluate an untrained hard-attention model on a fresh Shapes eval set."""
+    from actionbind.data.collect import collect_gridworld
+    from actionbind.evaluate import evaluate
+    from actionbind import runs
+
+    with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
+        data = collect_gridworld("actionbind/ShapesEval-v0", Path(d) / "eval.h5", episodes, 2, progress=False)
+        collect_s = time.perf_counter() - t
+        run = Path(d) / "run"
+        run.mkdir()
+        tcfg = TrainConfig(model=ModelConfig(binding="hard"))
+        runs.save_config(run, tcfg, "bench")
+        torch.manual_seed(0)
+        runs.save_weights(WorldModel(tcfg.model).state_dict(), run / "model.safetensors")
+        out = {"episodes": episodes, "collect_seconds": collect_s}
+        for prec in dict.fromkeys(["fp32", precision]):
+            t = time.perf_counter()
+            res = evaluate(run, data["path"], precision=prec, save=False)
+            out[f"eval_seconds_{prec}"] = time.perf_counter() - t
+            out[f"encode_seconds_{prec}"] = res["encode_seconds"]
+    return out
+
+
+def run_bench(cfg: BenchConfig) -> dict:
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    from actionbind.runs import run_metadata
+
+    precision = resolve_precision(cfg.precision, torch.device("cpu"))
+    results: dict = {"machine": run_metadata(), "precision": precision}
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, reduced precision: {precision}")
+    peaks = {"fp32": matmul_peak(torch.float32)}
+    if precision != "fp32":
+        peaks[precision] = matmul_peak(torch.bfloat16 if precision == "bf16" else torch.float16)
+    results["matmul_peak_flop_per_s"] = peaks
+    print("matmul peak: " + ", ".join(f"{k} {v / 1e9:.0f} GFLOP/s" for k, v in peaks.items()))
+    print("training steps:")
+    rows = bench_training(cfg, precision, peaks)
+    results["training"] = rows
+    results["speedups"] = speedups(rows)
+    for s in results["speedups"]:
+        print(f"  speed-up {s['encoder']:5s} {s['model']:4s} fast {s['precision']:4s} over fp32 reference: "
+              f"{s['speedup_over_fp32_reference']:.1f}x")
+    if cfg.eval_episodes:
+        results["eval"] = bench_eval(cfg.eval_episodes, precision)
+        print("evaluation (1/5/10 steps + slot correlation): " + json.dumps(results["eval"]))
+    if cfg.cubes_frames:
+        from actionbind.envs.cubes_render import compare_renderers
+
+        results["cubes"] = compare_renderers(cfg.cubes_frames)
+        print("cubes rendering: " + json.dumps(results["cubes"]))
+    if cfg.out:
+        from actionbind.runs import atomic_write_text
+
+        atomic_write_text(cfg.out, json.dumps(results, indent=2, default=str))
+    return results

@@ -1,0 +1,159 @@
+import pytest
+import torch
+
+from actionbind.config import ModelConfig
+from actionbind.models.encoders import Encoder
+from actionbind.models.loss import contrastive_loss, energy_norm
+from actionbind.models.world_model import WorldModel
+from actionbind.precision import autocast
+
+
+def onehot_batch(B, A, gen):
+    a = torch.zeros(B, A)
+    a[torch.arange(B), torch.randint(0, A, (B,), generator=gen)] = 1
+    return a
+
+
+def position_batch(B, gen):
+    """Random 14-dim position actions [one_hot(row) | one_hot(col) | one_hot(dir)]."""
+    a = torch.zeros(B, 14)
+    idx = torch.arange(B)
+    a[idx, torch.randint(0, 5, (B,), generator=gen)] = 1
+    a[idx, 5 + torch.randint(0, 5, (B,), generator=gen)] = 1
+    a[idx, 10 + torch.randint(0, 4, (B,), generator=gen)] = 1
+    return a
+
+
+def make(binding, dtype=torch.float32, **kw):
+    torch.manual_seed(0)
+    cfg = ModelConfig(binding=binding, action_dim=20 if binding == "indexed" else 14, **kw)
+    return WorldModel(cfg).to(dtype), cfg
+
+
+def batch(cfg, B=32, dtype=torch.float32, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.rand(B, cfg.in_channels, 50, 50, generator=g, dtype=dtype)
+    nxt = torch.rand(B, cfg.in_channels, 50, 50, generator=g, dtype=dtype)
+    a = (onehot_batch(B, 20, g) if cfg.binding == "indexed" else position_batch(B, g)).to(dtype)
+    return obs, a, nxt, torch.randperm(B, generator=g)
+
+
+# Parameter counts by formula (shared/spec/cswm.md §10).
+@pytest.mark.parametrize("binding,encoder,count", [
+    ("copy", "small", 1_352_329), ("copy", "large", 2_630_697), ("hard", "small", 2_948_233),
+    ("hard", "large", 4_226_601), ("soft", "small", 3_203_209), ("soft", "large", 4_481_577)])
+def test_parameter_counts(binding, encoder, count):
+    m, _ = make(binding, encoder=encoder, keep_unused_value=True)
+    assert sum(p.numel() for p in m.parameters()) == count
+
+
+def test_hard_without_unused_value_mlp():
+    m, _ = make("hard")
+    assert sum(p.numel() for p in m.parameters()) == 2_948_233 - 534_016
+
+
+@pytest.mark.parametrize("kind,side", [("small", 5), ("medium", 10), ("large", 50)])
+def test_encoder_shapes(kind, side):
+    enc = Encoder(kind, 6 if kind == "medium" else 3, 50, num_slots=3, embed_dim=4)
+    x = torch.rand(2, 6 if kind == "medium" else 3, 50, 50)
+    assert enc.cnn(x).shape == (2, 3, side, side)
+    assert enc(x).shape == (2, 3, 4)
+
+
+@pytest.mark.parametrize("binding", ["copy", "indexed", "soft", "hard"])
+def test_fast_path_equals_reference_loss_and_gradients(binding):
+    for dtype, tol in ((torch.float64, 1e-10), (torch.float32, 2e-5)):
+        m, cfg = make(binding, dtype)
+        obs, a, nxt, perm = batch(cfg, dtype=dtype)
+        out = []
+        for ref in (False, True):
+            m.zero_grad()
+            loss, _ = contrastive_loss(m, obs, a, nxt, perm, reference=ref)
+            loss.backward()
+            out.append((loss.detach(), {n: p.grad.clone() for n, p in m.named_parameters() if p.grad is not None}))
+        (l0, g0), (l1, g1) = out
+        assert torch.allclose(l0, l1, rtol=tol, atol=tol)
+        assert g0.keys() == g1.keys() and len(g0) > 0
+        for n in g0:
+            scale = g1[n].abs().max().clamp_min(1e-3)
+            assert ((g0[n] - g1[n]).abs().max() / scale) < tol * 50, n
+
+
+def test_hard_expectation_equals_explicit_loop_over_slot_choices():
+    m, cfg = make("hard", torch.float64)
+    obs, a, nxt, _ = batch(cfg, dtype=torch.float64)
+    z, z_next = m.encode(obs), m.encode(nxt)
+    alpha = m.attention_weights(z, a)
+    K = cfg.num_slots
+    expected = torch.zeros(len(z), dtype=torch.float64)
+    for mslot in range(K):          # action to slot m only, one full GNN pass per choice
+        rows = torch.zeros(len(z), K, 14, dtype=torch.float64)
+        rows[:, mslot] = a
+        pred = z + m.gnn(z, rows)
+        expected += alpha[:, mslot] * energy_norm(0.5) * (pred - z_next).pow(2).sum(-1).mean(-1)
+    got = m.positive_energy(z, a, z_next, energy_norm(0.5))
+    torch.testing.assert_close(got, expected, rtol=1e-10, atol=1e-12)
+
+
+def test_attention_weights_sum_to_one():
+    for binding in ("soft", "hard"):
+        m, cfg = make(binding)
+        obs, a, _, _ = batch(cfg)
+        alpha = m.attention_weights(m.encode(obs), a)
+        assert alpha.shape == (32, 5) and (alpha >= 0).all()
+        torch.testing.assert_close(alpha.sum(-1), torch.ones(32))
+
+
+def test_hard_inference_uses_argmax_slot_recomputed_each_step():
+    m, cfg = make("hard", torch.float64)
+    m.eval()
+    obs, a, _, _ = batch(cfg, dtype=torch.float64)
+    z = m.encode(obs)
+    actions = torch.stack([a, a.roll(1, 0), a.roll(2, 0)], 1)      # [B, 3, A]
+    expected = z
+    for t in range(3):
+        mslot = m.attention_weights(expected, actions[:, t]).argmax(-1)
+        rows = torch.zeros(len(z), 5, 14, dtype=torch.float64)
+        rows[torch.arange(len(z)), mslot] = actions[:, t]
+        expected = expected + m.gnn.reference(expected, rows)
+    torch.testing.assert_close(m.rollout(z, actions), expected)
+
+
+def test_copy_baseline_gives_every_slot_the_action():
+    m, cfg = make("copy", torch.float64)
+    obs, a, _, _ = batch(cfg, dtype=torch.float64)
+    z = m.encode(obs)
+    rows = a[:, None].expand(-1, 5, -1)
+    torch.testing.assert_close(m.step(z, a), z + m.gnn.reference(z, rows))
+
+
+def test_single_slot_model_has_no_edges():
+    m, cfg = make("copy", num_slots=1)
+    obs, a, nxt, perm = batch(cfg)
+    assert m.gnn.edge is None
+    loss, _ = contrastive_loss(m, obs, a, nxt, perm)
+    assert torch.isfinite(loss)
+
+
+@pytest.mark.parametrize("mode", ["per_slot", "slot_mean"])
+def test_hinge_modes(mode):
+    z = torch.tensor([[[0.0, 0.0], [0.0, 0.0]]])
+    zn = torch.tensor([[[0.1, 0.0], [1.0, 0.0]]])
+    from actionbind.models.loss import negative_hinge
+    got = negative_hinge(z, zn, 2.0, 1.0, mode).item()
+    # Per-slot distances 2*0.01 and 2*1.
+    want = (0.98 + 0.0) / 2 if mode == "per_slot" else max(0.0, 1 - (0.02 + 2.0) / 2)
+    assert got == pytest.approx(want)
+
+
+def test_bf16_autocast_keeps_embeddings_and_loss_fp32():
+    m, cfg = make("hard")
+    obs, a, nxt, perm = batch(cfg)
+    with autocast(torch.device("cpu"), "bf16"):
+        z = m.encode(obs)
+        alpha = m.attention_weights(z, a)
+        step = m.step(z, a)
+        loss, _ = contrastive_loss(m, obs, a, nxt, perm)
+    assert z.dtype == alpha.dtype == step.dtype == loss.dtype == torch.float32
+    ref, _ = contrastive_loss(m, obs, a, nxt, perm)
+    assert abs(loss.item() - ref.item()) < 0.05 * abs(ref.item())

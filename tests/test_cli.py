@@ -1,0 +1,62 @@
+"""End-to-end smoke tests: the real `actionbind` command in a subprocess, on tiny data."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+
+def run(*args, cwd, ok=True):
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    p = subprocess.run([sys.executable, "-m", "actionbind.cli", *args], cwd=cwd, capture_output=True, text=True,
+                       env=env, timeout=600)
+    if ok:
+        assert p.returncode == 0, p.stderr[-3000:]
+    return p
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    run("collect", "shapes-train", "--episodes", "4", "--out", "data/train.h5", cwd=d)
+    run("collect", "shapes-eval", "--episodes", "30", "--out", "data/eval.h5", cwd=d)
+    return d
+
+
+@pytest.mark.parametrize("preset", ["shapes-cswm", "shapes-soft", "shapes-hard"])
+def test_collect_train_eval(data_dir, preset):
+    d = data_dir
+    p = run("train", preset, "--train-data", "data/train.h5", "--eval-data", "data/eval.h5", "--epochs", "1",
+            "--batch-size", "100", "--run-name", preset, cwd=d)
+    assert "run folder: runs/" + preset in p.stdout
+    assert "1-step H@1" in p.stdout and "paper: " + preset in p.stdout
+    p = run("eval", f"runs/{preset}", "--negatives", "10", "--ks", "1", "2", "--embeddings", f"{preset}.npz", cwd=d)
+    res = json.loads(p.stdout[: p.stdout.rindex("}") + 1])
+    assert {"hits@1", "hits@2", "mrr", "duplicate_pairs"} == set(res["horizons"]["5"]) and res["negatives"] == 10
+    assert (d / f"{preset}.npz").exists()
+
+
+def test_resume_cli(data_dir):
+    d = data_dir
+    run("train", "shapes-cswm", "--train-data", "data/train.h5", "--epochs", "1", "--batch-size", "200",
+        "--run-name", "resumable", cwd=d)
+    p = run("train", "--resume", "runs/resumable", cwd=d)
+    assert "run folder: runs/resumable" in p.stdout
+
+
+@pytest.mark.parametrize("args,msg", [
+    (["train", "no-such-preset"], "unknown train preset 'no-such-preset'"),
+    (["collect", "nope"], "unknown collect preset"),
+    (["train", "shapes-hard", "--train-data", "missing.h5"], "dataset not found: missing.h5"),
+    (["train", "shapes-hard", "--train-data", "data/train.h5", "--model.num-slots", "0"], "must be positive"),
+    (["train", "shapes-indexed", "--train-data", "data/train.h5", "--model.action-dim", "14"], "action_dim"),
+    (["eval", "runs/does-not-exist"], "not a run folder"),
+    (["collect", "shapes-train", "--env-id", "actionbind/Nope-v0", "--out", "x.h5"], "unknown env"),
+])
+def test_bad_input_one_line_error(data_dir, args, msg):
+    p = run(*args, cwd=data_dir, ok=False)
+    assert p.returncode == 1
+    lines = [x for x in p.stderr.strip().splitlines() if x.strip()]
+    assert len(lines) == 1 and msg in lines[0], p.stderr

@@ -1,0 +1,114 @@
+import json
+from dataclasses import replace
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from actionbind import train as train_mod
+from actionbind.config import ModelConfig, TrainConfig
+from actionbind.errors import ActionbindError
+from actionbind.evaluate import evaluate
+from actionbind.runs import load_model
+
+
+def tiny_cfg(data, tmp_path, **kw):
+    return replace(TrainConfig(train_data=data, epochs=2, batch_size=128, precision="fp32", out_dir=str(tmp_path),
+                               model=ModelConfig(binding="hard")), **kw)
+
+
+def test_run_folder_contents(shapes_data, tmp_path):
+    run = train_mod.train(tiny_cfg(shapes_data[0], tmp_path, run_name="r"), preset="shapes-hard", progress=False)
+    for name in ("config.json", "metadata.json", "metrics.jsonl", "model.safetensors", "last.safetensors",
+                 "trainer_state.pt"):
+        assert (run / name).exists(), name
+    assert any((run / "tb").iterdir())
+    meta = json.loads((run / "metadata.json").read_text())
+    assert meta["precision"] == "fp32" and "torch" in meta["versions"] and meta["git_revision"]
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [x["epoch"] for x in lines] == [0, 1]
+    # model.safetensors holds the weights of the best epoch.
+    best = min(lines, key=lambda x: x["loss"])
+    assert lines[-1]["best_loss"] == best["loss"]
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["preset"] == "shapes-hard" and cfg["model"]["binding"] == "hard"
+
+
+def test_resume_continues_identically(shapes_data, tmp_path):
+    cfg = tiny_cfg(shapes_data[0], tmp_path, epochs=3)
+    full = train_mod.train(replace(cfg, run_name="full"), progress=False)
+    part = train_mod.train(replace(cfg, run_name="part"), progress=False, stop_after_epoch=1)
+    assert len((part / "metrics.jsonl").read_text().splitlines()) == 1
+    train_mod.train(None, resume=part, progress=False)
+    for f in ("last.safetensors", "model.safetensors"):
+        a, b = load_file(str(full / f)), load_file(str(part / f))
+        assert a.keys() == b.keys()
+        for k in a:
+            assert torch.equal(a[k], b[k]), (f, k)
+    la = [json.loads(x)["loss"] for x in (full / "metrics.jsonl").read_text().splitlines()]
+    lb = [json.loads(x)["loss"] for x in (part / "metrics.jsonl").read_text().splitlines()]
+    assert la == lb
+    meta = json.loads((part / "metadata.json").read_text())
+    assert meta["resumes"][0]["resumed_at_epoch"] == 1
+
+
+def test_same_seed_same_weights(shapes_data, tmp_path):
+    cfg = tiny_cfg(shapes_data[0], tmp_path, epochs=1, model=ModelConfig(binding="soft"))
+    a = train_mod.train(replace(cfg, run_name="a"), progress=False)
+    b = train_mod.train(replace(cfg, run_name="b"), progress=False)
+    wa, wb = load_file(str(a / "last.safetensors")), load_file(str(b / "last.safetensors"))
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
+def test_checkpoint_load_round_trip(shapes_data, tmp_path):
+    run = train_mod.train(tiny_cfg(shapes_data[0], tmp_path, epochs=1), progress=False)
+    model, cfg = load_model(run)
+    state = load_file(str(run / "model.safetensors"))
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, state[k])
+    assert not model.training and cfg.model.binding == "hard"
+
+
+def test_mismatched_model_and_data(shapes_data, tmp_path):
+    with pytest.raises(ActionbindError, match="channels"):
+        train_mod.train(tiny_cfg(shapes_data[0], tmp_path, model=ModelConfig(in_channels=6)), progress=False)
+    with pytest.raises(ActionbindError, match="action_dim"):
+        train_mod.train(tiny_cfg(shapes_data[0], tmp_path, action_encoding="onehot"), progress=False)
+    run = train_mod.train(tiny_cfg(shapes_data[0], tmp_path, epochs=1, run_name="m"), progress=False)
+    cfgj = json.loads((run / "config.json").read_text())
+    cfgj["model"]["num_slots"] = 4
+    (run / "config.json").write_text(json.dumps(cfgj))
+    with pytest.raises(ActionbindError, match="does not fit"):
+        evaluate(run, shapes_data[1])
+
+
+def test_nan_loss_is_reported(shapes_data, tmp_path, monkeypatch):
+    real = train_mod.contrastive_loss
+
+    def poisoned(*a, **k):
+        loss, parts = real(*a, **k)
+        return loss * float("nan"), parts
+
+    monkeypatch.setattr(train_mod, "contrastive_loss", poisoned)
+    with pytest.raises(ActionbindError, match="non-finite loss"):
+        train_mod.train(tiny_cfg(shapes_data[0], tmp_path), progress=False)
+
+
+def test_existing_run_folder_is_not_overwritten(shapes_data, tmp_path):
+    cfg = tiny_cfg(shapes_data[0], tmp_path, epochs=1, run_name="same")
+    train_mod.train(cfg, progress=False)
+    with pytest.raises(ActionbindError, match="already holds a run"):
+        train_mod.train(cfg, progress=False)
+
+
+def test_evaluate_results_and_embeddings(shapes_data, tmp_path):
+    run = train_mod.train(tiny_cfg(shapes_data[0], tmp_path, epochs=1), progress=False)
+    res = evaluate(run, shapes_data[1], dedup="mask", negatives=10, embeddings=tmp_path / "emb.npz")
+    assert set(res["horizons"]) == {"1", "5", "10"}
+    for h in res["horizons"].values():
+        assert 0 <= h["hits@1"] <= h["hits@5"] <= h["hits@10"] <= 1 and 0 < h["mrr"] <= 1
+    assert 0 <= res["slot_correlation"] <= 1
+    import numpy as np
+    emb = np.load(tmp_path / "emb.npz")
+    assert emb["z_all"].shape == (40, 11, 5, 2) and emb["pred_10"].shape == (40, 5, 2)
+    assert (run / "eval.json").exists()
