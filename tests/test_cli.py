@@ -60,3 +60,16 @@ def test_bad_input_one_line_error(data_dir, args, msg):
     assert p.returncode == 1
     lines = [x for x in p.stderr.strip().splitlines() if x.strip()]
     assert len(lines) == 1 and msg in lines[0], p.stderr
+
+
+def test_pong_collect_train_eval(tmp_path):
+    pytest.importorskip("ale_py")
+    run("collect", "pong", "--train", "12", "--valid", "3", "--test", "6", "--out-dir", "data", cwd=tmp_path)
+    p = run("train", "pong-cswm", "--epochs", "1", "--batch-size", "60", "--run-name", "pong", cwd=tmp_path)
+    assert "paper: pong-cswm" in p.stdout
+    res = json.loads((tmp_path / "runs/pong/eval.json").read_text())
+    assert res["dedup"] == "mask" and res["episodes"] == 6 and "duplicate_pairs" in res["horizons"]["1"]
+    # Shapes frames have 3 channels, the Atari models expect 6.
+    run("collect", "shapes-eval", "--episodes", "5", "--out", "data/s.h5", cwd=tmp_path)
+    p = run("train", "pong-hard", "--train-data", "data/s.h5", "--epochs", "1", cwd=tmp_path, ok=False)
+    assert p.returncode == 1 and "3 channels but model.in_channels is 6" in p.stderr

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 from actionbind.errors import ActionbindError
@@ -53,9 +52,11 @@ def cmd_collect(args: list[str]) -> int:
     cfg = _tyro(type(default), default, rest, f"actionbind collect {name}", presets.COLLECT[name][0])
     if isinstance(cfg, AtariCollectConfig):
         from actionbind.data.atari import collect_atari
+        from actionbind.envs.atari import warmstart_policy
 
         stats = collect_atari(cfg.game, cfg.out_dir, train=cfg.train, valid=cfg.valid, test=cfg.test,
-                              seeds=tuple(cfg.seeds), eps=cfg.eps, policy=cfg.policy, workers=cfg.workers)
+                              seeds=tuple(cfg.seeds), eps=cfg.eps, policy=warmstart_policy(cfg.game, cfg.policy),
+                              workers=cfg.workers)
     else:
         from actionbind.data.collect import collect_gridworld
 
@@ -97,8 +98,7 @@ def cmd_train(args: list[str]) -> int:
     if cfg.eval_data and Path(cfg.eval_data).exists():
         from actionbind.evaluate import evaluate
 
-        result = evaluate(run_dir, cfg.eval_data, dedup="mask" if cfg.action_encoding == "onehot"
-                          and cfg.model.in_channels == 6 else "none", device=cfg.device)
+        result = evaluate(run_dir, cfg.eval_data, dedup=cfg.eval_dedup, device=cfg.device)
         _print_eval(Path(run_dir).name, result, preset)
     return 0
 

@@ -61,6 +61,8 @@ class TrainConfig:
     """HDF5 training dataset written by `actionbind collect`."""
     eval_data: str = ""
     """Optional eval dataset: evaluated with the selected weights when training ends."""
+    eval_dedup: Literal["none", "mask", "rank1"] = "none"
+    """Dedup by state id in that evaluation: none (grid worlds, as the paper's code) or mask (Atari)."""
     model: ModelConfig = field(default_factory=ModelConfig)
     """The world model."""
     action_encoding: Literal["position", "onehot"] = "position"
@@ -159,7 +161,7 @@ class AtariCollectConfig:
     """Seeds of the train, valid and test splits."""
     eps: float = 0.5
     """Epsilon of the epsilon-greedy warm-start policy."""
-    policy: Literal["scripted", "random"] = "scripted"
+    policy: Literal["scripted", "uniform"] = "scripted"
     """Warm-start policy: the game's scripted RAM controller, or uniform random."""
     workers: int = 1
     """Worker processes (results do not depend on it)."""

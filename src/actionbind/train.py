@@ -150,10 +150,12 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
         runs.save_torch({"optimizer": opt.state_dict(), "shuffle_rng": shuffle.get_state(),
                          "negatives_rng": negatives.bit_generator.state, "torch_rng": torch.get_rng_state(),
                          "epoch": epoch, "best_score": best_score, "step": step}, state_path)
-        record = {"epoch": epoch, "step": step, "loss": score, "best_loss": best_score, "improved": improved,
+        # "loss" is the paper code's selection score, sum(batch losses) / N; mean_batch_loss is readable.
+        record = {"epoch": epoch, "step": step, "loss": score, "mean_batch_loss": total.item() / batches,
+                  "best_loss": best_score, "improved": improved,
                   "seconds": seconds, "transitions_per_s": N / seconds}
         runs.append_jsonl(run_dir / "metrics.jsonl", record)
-        tb.add_scalar("epoch/loss", score, epoch)
+        tb.add_scalar("epoch/loss", total.item() / batches, epoch)
         tb.add_scalar("epoch/seconds", seconds, epoch)
         tb.flush()
         if stop_after_epoch is not None and epoch + 1 >= stop_after_epoch:

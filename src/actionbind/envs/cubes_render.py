@@ -1,35 +1,38 @@
-"""3D Cubes frames: the matplotlib reference recipe and a fast, bit-exact re-implementation of it.
+"""3D Cubes frames: the matplotlib recipe of the paper's data, and a fast numpy replay that gives the same bytes.
 
-The paper's Cubes data (Biza et al. 2022, "Binding Actions to Objects in World Models"; the recipe is the one of
-the C-SWM block-pushing world) are matplotlib ``voxels`` renders squeezed to 50 x 50 by Pillow. The exact recipe,
-its golden checksums and its version caveats are in ``shared/spec/gridworlds.md`` sections 4 and 6.
+The Cubes frames of Biza et al. (2022), "Binding Actions to Objects in World Models" (the 3D block-pushing world
+of C-SWM), are matplotlib ``voxels`` renders squeezed to 50 x 50 by Pillow. The recipe, its golden checksums and
+its version caveats are in ``shared/spec/gridworlds.md`` (sections 4 and 6).
 
-:func:`render_cubes_reference` follows that recipe literally (one 3D render per frame, about 20-25 ms).
-Matplotlib 3.7 and 3.8 reproduce the paper's matplotlib 3.5.1 frames bit for bit. From 3.9 on ``voxels``
-autoscales z to the filled layer only (cubes become tall pillars) and the pane/axis-line geometry moves, so
-the frames differ; a warning is issued there and the package pins ``matplotlib>=3.7,<3.9``.
+:func:`render_cubes_reference` follows the recipe literally: one matplotlib 3D render per frame. Matplotlib 3.7
+and 3.8 reproduce the paper's (matplotlib 3.5.1) frames bit for bit. From 3.9 on, ``voxels`` autoscales z to the
+filled layer only, so the cubes turn into tall pillars, and the pane and axis-line geometry moves too; a warning
+is issued there, and the package pins ``matplotlib>=3.7,<3.9``.
 
-:class:`FastCubesRenderer` produces the same bytes about 30-50x faster. Because ``voxels`` always autoscales to
-the full 5 x 5 x 5 grid, the projection never depends on the state, so every drawing operation of a frame can
-be recorded once with matplotlib and replayed with numpy:
+:class:`FastCubesRenderer` replays that render with numpy. ``voxels`` autoscales to the full 5 x 5 x 5 grid
+whatever is filled, so the projection never depends on the state and every drawing operation can be recorded
+once with matplotlib:
 
 * the background (panes and axis lines, no cubes) is rendered once;
-* for every cell and every face direction, the anti-aliasing coverage of the face fill and of its black
-  outline is captured from renders on a transparent canvas (the alpha channel of Agg's output is the coverage);
-* Agg paints opaque colours with a known integer "plain" blend,
-  ``out = (256*c*a + 255*d*(256-a)) // (65280+a)`` for a partial cover ``a`` and a plain copy for full cover;
-  the fast renderer applies the same integer formula in the same order as matplotlib: cubes by the depth key
-  Axes3D uses to sort the per-voxel collections (min projected z), faces by their mean projected z, fill then
-  outline, and faces shared by two adjacent cubes left out as ``voxels`` does;
-* per (cell, missing-face set) the operations are folded: pixels that some op covers fully get a constant
-  colour, the few hundred anti-aliased pixels per cube keep a short chain of integer blends;
-* Pillow's LANCZOS resize is reproduced with its own fixed-point weights (22 fractional bits, rounding and
-  clipping after each pass, horizontal pass first) as exact float64 matrix products, recomputed only around
-  the cubes on top of the resized background.
+* for each cell and face direction, the anti-aliasing coverage of the face fill and of its black outline is read
+  from renders on a transparent canvas (there the alpha that Agg writes is the coverage itself);
+* Agg paints an opaque colour ``c`` with partial coverage ``a`` over an opaque pixel ``d`` as
+  ``(256*c*a + 255*d*(256-a)) // (65280+a)`` and copies it under full coverage; the replay uses that integer
+  rule, in matplotlib's order: cubes by the key Axes3D sorts the per-voxel collections with (their minimum
+  projected depth, far first), faces by their mean projected depth, fill then outline; the side faces that two
+  adjacent cubes share are left out, as ``voxels`` does;
+* per (cell, faces left out) the ops are compiled once: a pixel that some op covers fully ends with a fixed
+  colour (a palette entry per cube colour); the few hundred anti-aliased pixels per cube keep their short chain
+  of blends, each one a look-up in a (colour, coverage, canvas value) table;
+* Pillow's LANCZOS is reproduced with Pillow's own fixed-point weights (22 fractional bits; horizontal pass
+  first, rounding and clipping after each pass) as float64 matrix products, which are exact on these integers.
+  Before rounding a pass is linear, so only the accumulators around the cubes are corrected, on top of the
+  resized background.
 
-So the fast output is expected to be bit-identical to the reference; :func:`compare_renderers` measures it.
-The only assumptions are matplotlib's drawing order and Agg's blend, both checked at build time against one
-reference render (``verify=True``). Nothing here imports torch.
+The replay is therefore bit-identical to the reference, not an approximation: there is no residual error on
+matplotlib 3.7/3.8 (:func:`compare_renderers` measures it). Its assumptions (matplotlib's draw order, Agg's
+blend, Pillow's weights) are checked at build time against one reference render (``verify=True``), which
+raises if an install breaks them. This module never imports torch.
 """
 from __future__ import annotations
 
@@ -40,12 +43,14 @@ import warnings
 import numpy as np
 
 GRID = 5
-CUBE_COLOURS = ("purple", "green", "orange", "blue", "brown")  # by object index (spec section 4)
-CROP = (slice(215, 455), slice(80, 570))  # rows, cols of the 640 x 480 canvas
+CUBE_COLOURS = ("purple", "green", "orange", "blue", "brown")  # face colour by object index (spec section 4)
+CROP = (slice(215, 455), slice(80, 570))  # rows and cols of the 640 x 480 canvas
 CROP_H, CROP_W = 240, 490
 OUT = 50
-_PREC = 22  # Pillow's fixed-point precision for 8-bit resampling: 32 - 8 - 2 bits
-_SIDES = {(0, 0): (-1, 0), (0, 1): (1, 0), (1, 0): (0, -1), (1, 1): (0, 1)}  # (axis, high side) -> neighbour
+_PREC = 22  # fractional bits of Pillow's 8-bit resampling weights
+# side faces as (axis, high side) -> offset of the neighbour cell that would share them; bit b = b-th entry
+_SIDES = {(0, 0): (-1, 0), (0, 1): (1, 0), (1, 0): (0, -1), (1, 1): (0, 1)}
+_GOLDEN_STATE = ((3, 4), (0, 1), (3, 0), (4, 4), (1, 2))  # seed 1, episode 0, frame 0 (spec section 6)
 
 
 def _check_positions(positions) -> np.ndarray:
@@ -62,15 +67,15 @@ def _check_positions(positions) -> np.ndarray:
 # the matplotlib scene
 # --------------------------------------------------------------------------------------------------------------
 def _new_scene(transparent: bool = False):
-    """Figure + 3D axes of the recipe; ``transparent`` hides figure, axes patch, panes and axis lines."""
+    """Figure and 3D axes of the recipe; ``transparent`` hides figure, axes patch, panes and axis lines."""
     import matplotlib
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     if not (3, 7) <= tuple(int(v) for v in matplotlib.__version__.split(".")[:2]) < (3, 9):
-        warnings.warn(f"matplotlib {matplotlib.__version__}: the paper's Cubes frames are reproduced only with "
-                      "matplotlib 3.7-3.8 (see spec gridworlds.md section 4)", RuntimeWarning, stacklevel=3)
-    fig = Figure()  # default 6.4 x 4.8 in at 100 dpi -> 640 x 480
+        warnings.warn(f"matplotlib {matplotlib.__version__}: the paper's Cubes frames are reproduced only by "
+                      "matplotlib 3.7-3.8 (spec gridworlds.md section 4)", RuntimeWarning, stacklevel=3)
+    fig = Figure()  # default 6.4 x 4.8 in at 100 dpi: 640 x 480
     FigureCanvasAgg(fig)
     ax = fig.add_axes([0, 0, 1, 1], projection="3d")
     if transparent:
@@ -94,6 +99,7 @@ def _draw(fig) -> np.ndarray:
 
 
 def _voxels(ax, positions, colours=CUBE_COLOURS):
+    """``voxels`` with object i at [row_i, col_i, 0] coloured ``colours[i]``; returns {(r, c, 0): collection}."""
     filled = np.zeros((GRID, GRID, GRID), dtype=bool)
     facecolors = np.empty(filled.shape, dtype=object)
     for i, (r, c) in enumerate(positions):
@@ -103,7 +109,7 @@ def _voxels(ax, positions, colours=CUBE_COLOURS):
 
 
 class _Reference:
-    """One reusable figure; the voxel collections are removed between frames (bit-identical to a new figure)."""
+    """One figure for all frames; removing the previous voxel collections leaves it as good as new."""
 
     def __init__(self):
         import matplotlib.style
@@ -126,10 +132,10 @@ _REFERENCE: _Reference | None = None
 
 
 def render_cubes_reference(positions) -> np.ndarray:
-    """Render a Cubes frame with the matplotlib recipe of spec section 4.
+    """A Cubes frame by the matplotlib recipe of spec section 4 (Agg, 640 x 480, crop, Pillow LANCZOS).
 
-    ``positions`` is an int array [K, 2] of [row, col] (row -> plot x, col -> plot y, layer z = 0; object i is
-    coloured ``CUBE_COLOURS[i]``). Returns uint8 (50, 50, 3), HWC: the Pillow LANCZOS output itself, which is
+    ``positions``: int array [K, 2] of [row, col]; row is the plot's x axis, col its y axis, layer z = 0, and
+    object i is coloured ``CUBE_COLOURS[i]``. Returns uint8 (50, 50, 3), HWC: the LANCZOS output itself, i.e.
     the spec's float frame times 255.
     """
     from PIL import Image
@@ -139,33 +145,31 @@ def render_cubes_reference(positions) -> np.ndarray:
     if _REFERENCE is None:
         _REFERENCE = _Reference()
     crop = np.ascontiguousarray(_REFERENCE.canvas(pos)[CROP])
-    resample = getattr(Image, "Resampling", Image).LANCZOS
-    return np.asarray(Image.fromarray(crop).resize((OUT, OUT), resample), dtype=np.uint8)
+    lanczos = getattr(Image, "Resampling", Image).LANCZOS
+    return np.asarray(Image.fromarray(crop).resize((OUT, OUT), lanczos), dtype=np.uint8)
 
 
 # --------------------------------------------------------------------------------------------------------------
-# Pillow LANCZOS, reproduced exactly
+# Pillow's LANCZOS and Agg's blend, in numpy
 # --------------------------------------------------------------------------------------------------------------
 def _lanczos_weights(in_size: int, out_size: int):
-    """Pillow's integer LANCZOS weights as an [out, in] float64 matrix, plus each output's input window."""
+    """Pillow's integer LANCZOS weights as an [out, in] float64 matrix, and each output's input window."""
     def sinc(x):
         return 1.0 if x == 0.0 else math.sin(x * math.pi) / (x * math.pi)
 
     scale = in_size / out_size
     filterscale = max(scale, 1.0)
     support = 3.0 * filterscale
-    weights = np.zeros((out_size, in_size))
-    windows = []
+    weights, windows = np.zeros((out_size, in_size)), []
     for o in range(out_size):
         centre = (o + 0.5) * scale
-        lo = max(int(centre - support + 0.5), 0)
-        hi = min(int(centre + support + 0.5), in_size)
+        lo, hi = max(int(centre - support + 0.5), 0), min(int(centre + support + 0.5), in_size)
         w = []
         for x in range(lo, hi):
             t = (x - centre + 0.5) / filterscale
             w.append(sinc(t) * sinc(t / 3.0) if -3.0 <= t < 3.0 else 0.0)
         total = 0.0
-        for v in w:  # summed in order, like the C code
+        for v in w:  # summed left to right, as Pillow does
             total += v
         for x, v in zip(range(lo, hi), w):
             k = v / total if total != 0.0 else v
@@ -174,29 +178,28 @@ def _lanczos_weights(in_size: int, out_size: int):
     return weights, windows
 
 
-def _to_uint8(acc: np.ndarray) -> np.ndarray:
-    """Round and clip (in place) a fixed-point accumulator the way Pillow does between and after passes."""
-    acc += 1 << (_PREC - 1)
-    acc *= 1.0 / (1 << _PREC)  # a power of two: exact
-    np.floor(acc, out=acc)
-    return np.clip(acc, 0, 255, out=acc)
+def _round(acc: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Pillow's rounding and clipping after a pass, for an accumulator scaled by 2**-22 and offset by 0.5."""
+    out = np.floor(acc, out=acc if out is None else out)
+    np.maximum(out, 0.0, out=out)
+    return np.minimum(out, 255.0, out=out)
+
+
+def _blend(dst: np.ndarray, colour: np.ndarray, cover: np.ndarray) -> np.ndarray:
+    """Agg's plain blend of an opaque colour with coverage ``cover`` (0..255) over an opaque canvas value."""
+    out = (256 * colour * cover + 255 * dst * (256 - cover)) // (65280 + cover)
+    return np.where(cover == 255, colour, out)
 
 
 # --------------------------------------------------------------------------------------------------------------
 # the fast renderer
 # --------------------------------------------------------------------------------------------------------------
-def _blend(dst: np.ndarray, colour: np.ndarray, cover: np.ndarray) -> np.ndarray:
-    """Agg's plain blend of an opaque colour with coverage ``cover`` over an opaque canvas (int arrays)."""
-    out = (256 * colour * cover + 255 * dst * (256 - cover)) // (65280 + cover)
-    return np.where(cover == 255, colour, out)
-
-
 class FastCubesRenderer:
-    """Replays the matplotlib Cubes render with numpy (see the module docstring); same output, ~20x+ faster.
+    """Bit-exact numpy replay of :func:`render_cubes_reference` (see the module docstring). Not thread-safe.
 
-    Built in well under a second from about a hundred small matplotlib renders. Per (cell, set of faces removed
-    by neighbours) a program is compiled on first use and cached (at most 256 of them, ~0.1 MB each);
-    ``precompile=True`` compiles all of them up front (about a second more).
+    The build renders about a hundred small matplotlib scenes. A cube's ops are compiled per (cell, side faces
+    left out for neighbours), 256 cases: on first use, or all at build with ``precompile=True`` (about a second
+    more and ~25 MB). ``verify`` compares one frame with the reference after the build.
     """
 
     def __init__(self, verify: bool = True, precompile: bool = False):
@@ -205,191 +208,181 @@ class FastCubesRenderer:
         t0 = time.perf_counter()
         with matplotlib.style.context("default"):
             self._capture()
-        self._init_blend_table()
+        self._init_tables()
         self._init_resize()
         self._programs = {}
         if precompile:
-            for cell in self._cells:
-                nbs = [(axis, side) for (axis, side) in _SIDES if self._neighbour(cell, (axis, side)) is not None]
+            for cell, nbs in self._neighbours.items():
                 for m in range(1 << len(nbs)):
-                    self._program(cell, frozenset(d for b, d in enumerate(nbs) if m >> b & 1))
+                    self._program(cell, sum(bit for b, (bit, _) in enumerate(nbs) if m >> b & 1))
         self.build_seconds = time.perf_counter() - t0
         if verify:
             self.verify()
 
-    # -- capture with matplotlib ---------------------------------------------------------------------------
+    # -- what matplotlib draws --------------------------------------------------------------------------------
     def _capture(self):
+        from mpl_toolkits.mplot3d import proj3d
+
         fig, ax = _new_scene()
-        _voxels(ax, [])  # empty grid: same autoscaled limits, no cubes
+        _voxels(ax, [])  # an empty grid autoscales the same way and draws no cube
         self._bg = np.ascontiguousarray(_draw(fig)[CROP][..., :3])
         fig, ax = _new_scene(transparent=True)
-        # lone cubes, each voxels call on cells three apart, so every cell gets all six faces
-        polys = {}
+        polys = {}  # one lone cube per cell: each voxels call fills cells three apart, so all six faces exist
         for a in range(3):
             for b in range(3):
                 cells = [(r, c) for r in range(a, GRID, 3) for c in range(b, GRID, 3)]
-                for (r, c, _), poly in _voxels(ax, cells, ("purple",)).items():
-                    polys[(r, c)] = poly
+                polys.update({(int(r), int(c)): p for (r, c, _), p in _voxels(ax, cells, ("purple",)).items()})
         _draw(fig)
-        self._cells = sorted(polys)
+        self._neighbours = {(r, c): [(1 << b, (r + dr, c + dc)) for b, (dr, dc) in enumerate(_SIDES.values())
+                                     if 0 <= r + dr < GRID and 0 <= c + dc < GRID] for r, c in polys}
         self._bbox, self._dirs, self._face_order, depth = {}, {}, {}, {}
-        from mpl_toolkits.mplot3d import proj3d
-
         for cell, poly in polys.items():
-            depth[cell] = poly.do_3d_projection()  # Axes3D sorts collections by this, far first
+            depth[cell] = poly.do_3d_projection()  # the key Axes3D sorts collections by, far first
             v = np.concatenate([poly.get_transform().transform(p.vertices) for p in poly.get_paths()])
             rows, cols = fig.bbox.height - v[:, 1] - CROP[0].start, v[:, 0] - CROP[1].start
             self._bbox[cell] = (max(int(rows.min()) - 3, 0), min(int(rows.max()) + 5, CROP_H),
                                 max(int(cols.min()) - 3, 0), min(int(cols.max()) + 5, CROP_W))
             dirs, mean_z = [], []
-            for sl in poly._segslices:  # faces in construction order (private, stable in 3.5-3.8)
+            for sl in poly._segslices:  # faces in construction order (private attributes, stable in 3.5-3.8)
                 face = poly._vec[:3, sl].T
                 axis = next(k for k in range(3) if np.all(face[:, k] == face[0, k]))
                 dirs.append((axis, int(face[0, axis] > (cell[0], cell[1], 0)[axis])))
                 mean_z.append(np.average(proj3d.proj_transform(*face.T, ax.M)[2]))
             self._dirs[cell] = dirs
-            # faces sorted far first (stable, as in Poly3DCollection); removing faces keeps the relative order
-            self._face_order[cell] = [dirs[j] for j in sorted(range(len(dirs)), key=lambda j: mean_z[j],
-                                                              reverse=True)]
-        self._draw_order = sorted(self._cells, key=lambda cell: depth[cell], reverse=True)
-        self._rank = {cell: i for i, cell in enumerate(self._draw_order)}
-        # shaded face colours (Agg rounds them to uint8 as floor(255 x + 0.5)) and the outline colour
+            # Poly3DCollection sorts its faces far first (stably); leaving faces out keeps the others' order
+            self._face_order[cell] = [dirs[j] for j in sorted(range(6), key=mean_z.__getitem__, reverse=True)]
+        self._rank = {cell: i for i, cell in enumerate(sorted(polys, key=depth.__getitem__, reverse=True))}
+        # shaded face colours and the outline colour, as Agg rounds them to 8 bits: floor(255 x + 0.5)
         self._colours = {}
         for ci, name in enumerate(CUBE_COLOURS):
             poly = _voxels(ax, [(2, 2)], (name,))[(2, 2, 0)]
             for d, rgba in zip(self._dirs[(2, 2)], poly._facecolor3d):
-                self._colours[(ci, d)] = np.floor(np.asarray(rgba[:3]) * 255 + 0.5).astype(np.int32)
-            edge = poly._edgecolor3d[0]
+                self._colours[(ci, d)] = np.floor(np.asarray(rgba[:3]) * 255 + 0.5).astype(np.int64)
+            self._edge = np.floor(np.asarray(poly._edgecolor3d[0][:3]) * 255 + 0.5).astype(np.int64)
             poly.remove()
-        self._edge = np.floor(np.asarray(edge[:3]) * 255 + 0.5).astype(np.int32)
-        # coverage of each face's fill and outline: render groups of cells whose boxes do not overlap
+        # coverage of each face's fill and outline, rendering together cells whose boxes do not overlap
         groups = []
-        for cell in self._cells:
-            for g in groups:
-                if not any(self._overlap(cell, o) for o in g):
-                    g.append(cell)
-                    break
-            else:
+        for cell in polys:
+            group = next((g for g in groups if not any(self._overlap(cell, o) for o in g)), None)
+            if group is None:
                 groups.append([cell])
+            else:
+                group.append(cell)
         self._cover = {}
+        none = np.zeros((6, 4))
         for group in groups:
             for cell, poly in polys.items():
                 poly.set_visible(cell in group)
             for j in range(6):
-                for kind in (0, 1):
+                for kind in (0, 1):  # 0: fill, 1: outline
+                    one = none.copy()
+                    one[j] = (0.5, 0.5, 0.5, 1.0)
                     for cell in group:
-                        colours = np.zeros((6, 4))
-                        colours[j] = (0.5, 0.5, 0.5, 1.0) if kind == 0 else (0.0, 0.0, 0.0, 1.0)
-                        zero = np.zeros((6, 4))
-                        polys[cell].set_facecolor(colours if kind == 0 else zero)
-                        polys[cell].set_edgecolor(zero if kind == 0 else colours)
+                        polys[cell].set_facecolor(none if kind else one)
+                        polys[cell].set_edgecolor(one if kind else none)
                     alpha = _draw(fig)[CROP][..., 3].copy()
                     for cell in group:
                         y0, y1, x0, x1 = self._bbox[cell]
-                        self._cover[(cell, self._dirs[cell][j], kind)] = alpha[y0:y1, x0:x1].astype(np.int32)
+                        self._cover[(cell, self._dirs[cell][j], kind)] = alpha[y0:y1, x0:x1].copy()
                         alpha[y0:y1, x0:x1] = 0
                     if alpha.any():
-                        raise RuntimeError("cube coverage leaks outside its bounding box")
+                        raise RuntimeError("a cube's coverage leaks out of its bounding box")
 
     def _overlap(self, a, b) -> bool:
         (a0, a1, a2, a3), (b0, b1, b2, b3) = self._bbox[a], self._bbox[b]
         return a0 < b1 and b0 < a1 and a2 < b3 and b2 < a3
 
-    def _neighbour(self, cell, d):
-        if d[0] == 2:
-            return None
-        dr, dc = _SIDES[d]
-        r, c = cell[0] + dr, cell[1] + dc
-        return (r, c) if 0 <= r < GRID and 0 <= c < GRID else None
+    def _init_tables(self):
+        """Per cube colour, Agg's blend of each op colour channel x coverage x canvas value, flattened (uint8).
 
-    # -- per-cell programs ---------------------------------------------------------------------------------
-    def _program(self, cell, missing: frozenset):
-        """Compile the fill/outline ops of a cube at ``cell`` without the faces in ``missing``, all colours."""
-        key = (cell, missing)
-        prog = self._programs.get(key)
+        An op colour channel has code 3 * face + channel for a fill (faces in construction order) and
+        18 + channel for the outline; the look-up index is (code * 256 + coverage) * 256 + canvas value.
+        """
+        cover, dst = np.arange(256)[None, :, None], np.arange(256)[None, None, :]
+        self._tables = []
+        for ci in range(len(CUBE_COLOURS)):
+            chans = np.concatenate([*(self._colours[(ci, d)] for d in self._dirs[(2, 2)]), self._edge])
+            self._tables.append(_blend(dst, chans[:, None, None], cover).astype(np.uint8).ravel())
+        self._op_code = {d: 3 * f for f, d in enumerate(self._dirs[(2, 2)])}
+
+    # -- a cube's ops, compiled ---------------------------------------------------------------------------------
+    def _program(self, cell, missing: int):
+        """The ops of a cube at ``cell`` (all colours) without the side faces in the bit set ``missing``."""
+        prog = self._programs.get((cell, missing))
         if prog is not None:
             return prog
         y0, y1, x0, x1 = self._bbox[cell]
-        ops = [(d, kind) for d in self._face_order[cell] if d not in missing for kind in (0, 1)]
-        cover = np.stack([self._cover[(cell, d, kind)] for d, kind in ops]).reshape(len(ops), -1)
-        colours = np.stack([np.stack([self._colours[(ci, d)] if kind == 0 else self._edge
+        gone = {d for b, d in enumerate(_SIDES) if missing >> b & 1}
+        ops = [(d, kind) for d in self._face_order[cell] if d not in gone for kind in (0, 1)]
+        cover = np.stack([self._cover[(cell, d, kind)].ravel() for d, kind in ops]).astype(np.int64)
+        colours = np.stack([np.stack([self._edge if kind else self._colours[(ci, d)]
                                       for ci in range(len(CUBE_COLOURS))]) for d, kind in ops])  # [op, 5, 3]
         rows, cols = np.divmod(np.arange(cover.shape[1]), x1 - x0)
         flat = (rows + y0) * CROP_W + cols + x0
         touched, full = (cover > 0).any(0), (cover == 255).any(0)
-        # pixels fully covered by some op do not depend on what lies below: their value is fixed by the ops from
-        # the last full cover on; pixels sharing that op sequence share a palette entry
+        # covered fully somewhere: the value no longer depends on what lies below, only on the ops from the
+        # last full cover on; pixels with the same such ops share a palette entry
         const = np.flatnonzero(touched & full)
         seq = cover[:, const]
         last_full = len(ops) - 1 - np.argmax(seq[::-1] == 255, axis=0)
         seq = np.where(np.arange(len(ops))[:, None] >= last_full, seq, 0)
-        uniq, codes = np.unique(seq.T, axis=0, return_inverse=True)
-        val = np.zeros((len(uniq), len(CUBE_COLOURS), 3), np.int64)
+        order = np.lexsort(seq)
+        first = np.ones(len(const), bool)
+        first[1:] = (seq[:, order[1:]] != seq[:, order[:-1]]).any(0)
+        codes = np.empty(len(const), np.intp)
+        codes[order] = np.cumsum(first) - 1
+        uniq = seq[:, order[first]]
+        val = np.zeros((uniq.shape[1], len(CUBE_COLOURS), 3), np.int64)
         for i in range(len(ops)):
-            hit = np.flatnonzero(uniq[:, i])
-            val[hit] = _blend(val[hit], colours[i][None], uniq[hit, i, None, None])
-        palette = (val.astype(np.uint32) << np.array([0, 8, 16], np.uint32)).sum(-1, dtype=np.uint32)  # RGBA, A=0
-        # the other pixels: a chain of partial blends, packed so that slot j holds each pixel's j-th op and
-        # the pixels with the longest chains come first; each op is a look-up in the blend table
+            hit = np.flatnonzero(uniq[i])
+            val[hit] = _blend(val[hit], colours[i][None], uniq[i, hit, None, None])
+        palette = (val.astype(np.uint32) << np.array([0, 8, 16], np.uint32)).sum(-1, dtype=np.uint32)  # RGBA
+        # the rest: chains of partial blends; slot j holds each pixel's j-th op, longest chains first
         dep = np.flatnonzero(touched & ~full)
         nz = cover[:, dep] > 0
+        by_count = np.argsort(-nz.sum(0), kind="stable")
+        dep, nz = dep[by_count], nz[:, by_count]
         count = nz.sum(0)
-        by_count = np.argsort(-count, kind="stable")
-        dep, nz, count = dep[by_count], nz[:, by_count], count[by_count]
-        slot_op = np.argsort(~nz, axis=0, kind="stable")  # op indices with nonzero cover first, in order
+        slot_op = np.argsort(~nz, axis=0, kind="stable")  # per pixel, its ops with nonzero cover first, in order
+        op_code = np.array([[18 if kind else self._op_code[d]] for d, kind in ops]) + np.arange(3)  # [op, 3]
         slots = []
         for j in range(int(count.max(initial=0))):
             n = int((count > j).sum())
             op = slot_op[j, :n]
-            a = cover[op, dep[:n]]
-            base = (self._code[colours[op]] * 256 + a[:, None, None]) * 256  # [n, 5, 3]
-            slots.append((n, np.ascontiguousarray(base.transpose(1, 0, 2), dtype=np.int32)))
-        prog = (flat[const].astype(np.intp), codes.reshape(-1).astype(np.intp), palette.T.copy(),
-                flat[dep].astype(np.intp), slots)
-        self._programs[key] = prog
+            base = (op_code[op] * 256 + cover[op, dep[:n]][:, None]) * 256
+            slots.append((n, base.astype(np.int32)))
+        prog = (flat[const].astype(np.intp), codes, palette.T.copy(), flat[dep].astype(np.intp), slots)
+        self._programs[(cell, missing)] = prog
         return prog
 
-    def _init_blend_table(self):
-        """Agg's blend of every (channel value used by a face or outline, cover, canvas value) -> uint8."""
-        values = sorted({int(v) for c in [*self._colours.values(), self._edge] for v in c})
-        self._code = np.zeros(256, np.int64)
-        self._code[values] = np.arange(len(values))
-        c = np.array(values, np.int64)[:, None, None]
-        cover, dst = np.arange(256)[None, :, None], np.arange(256)[None, None, :]
-        self._table = _blend(dst, c, cover).astype(np.uint8).ravel()
-
-    # -- resize -------------------------------------------------------------------------------------------
+    # -- Pillow's resize, corrected around the cubes ------------------------------------------------------------
     def _init_resize(self):
-        """Pillow's weights and both pass accumulators of the background, which a frame corrects locally.
-
-        Before rounding, a pass is linear in its input, so a frame's accumulator is the background's plus the
-        weights applied to (frame - background), which is zero outside the boxes of the cubes.
-        """
         kh, win_h = _lanczos_weights(CROP_W, OUT)
         kv, win_v = _lanczos_weights(CROP_H, OUT)
-        self._bg32 = np.concatenate([self._bg, np.zeros((CROP_H, CROP_W, 1), np.uint8)], -1).view(np.uint32).ravel()
+        kh, kv = kh / (1 << _PREC), kv / (1 << _PREC)  # exact; the rounding offset 0.5 sits in the background
         bg_t = self._bg.transpose(0, 2, 1).astype(np.float64)  # [240, 3, 490]
-        self._acc_h_bg = bg_t @ kh.T  # horizontal pass first, as Pillow: [240, 3, 50]
-        self._h_bg = _to_uint8(self._acc_h_bg.copy())
-        self._acc_v_bg = (kv @ self._h_bg.reshape(CROP_H, -1)).reshape(OUT, 3, OUT)
+        self._acc_h_bg = bg_t @ kh.T + 0.5  # horizontal pass first, as in Pillow: [240, 3, 50]
+        self._h_bg = _round(self._acc_h_bg.copy())
+        self._acc_v_bg = (kv @ self._h_bg.reshape(CROP_H, -1)).reshape(OUT, 3, OUT) + 0.5
         self._boxes = {}
         for cell, (y0, y1, x0, x1) in self._bbox.items():
-            j = [j for j, (lo, hi) in enumerate(win_h) if lo < x1 and x0 < hi]
+            j = [j for j, (lo, hi) in enumerate(win_h) if lo < x1 and x0 < hi]  # outputs the box reaches
             p = [p for p, (lo, hi) in enumerate(win_v) if lo < y1 and y0 < hi]
             j0, j1, p0, p1 = j[0], j[-1] + 1, p[0], p[-1] + 1
             k_h, k_v = np.ascontiguousarray(kh[j0:j1, x0:x1].T), np.ascontiguousarray(kv[p0:p1, y0:y1])
-            # what the background inside the box contributes, removed again from the frame's box product
+            # the background's share of the box products, taken out again per frame
             bg_h = (bg_t[y0:y1, :, x0:x1].reshape(-1, x1 - x0) @ k_h).reshape(y1 - y0, 3, j1 - j0)
             bg_v = (k_v @ self._h_bg[y0:y1, :, j0:j1].reshape(y1 - y0, -1)).reshape(p1 - p0, 3, j1 - j0)
             self._boxes[cell] = (y0, y1, x0, x1, j0, j1, p0, p1, k_h, k_v, bg_h, bg_v)
-        self._canvas = self._bg32.copy()
+        self._bg32 = np.concatenate([self._bg, np.zeros((CROP_H, CROP_W, 1), np.uint8)], -1).view(np.uint32).ravel()
+        self._canvas = self._bg32.copy()  # RGBA packed in uint32: a pixel is one element, so scatters are cheap
         self._canvas_rgb = self._canvas.view(np.uint8).reshape(CROP_H, CROP_W, 4)[..., :3]
         self._acc_h, self._h, self._acc_v = self._acc_h_bg.copy(), self._h_bg.copy(), self._acc_v_bg.copy()
         self._buf = np.empty(max((b[1] - b[0]) * 3 * (b[3] - b[2]) for b in self._boxes.values()))
         self._clean = True
 
     def _resize(self, cells) -> np.ndarray:
-        """Pillow LANCZOS of the canvas (``cells``: the occupied cells); restores the canvas to the background."""
+        """LANCZOS of the canvas, whose changes lie in the boxes of ``cells``; puts the background back."""
         boxes = [self._boxes[cell] for cell in cells]
         canvas, bg = self._canvas.reshape(CROP_H, CROP_W), self._bg32.reshape(CROP_H, CROP_W)
         acc_h, h, acc_v = self._acc_h, self._h, self._acc_v
@@ -398,92 +391,106 @@ class FastCubesRenderer:
         for y0, y1, x0, x1, j0, j1, _, _, k_h, _, bg_h, _ in boxes:
             x = self._buf[:(y1 - y0) * 3 * (x1 - x0)].reshape(y1 - y0, 3, x1 - x0)
             np.copyto(x, self._canvas_rgb[y0:y1, x0:x1].transpose(0, 2, 1))
-            canvas[y0:y1, x0:x1] = bg[y0:y1, x0:x1]  # overlapping boxes then see each changed pixel once
+            canvas[y0:y1, x0:x1] = bg[y0:y1, x0:x1]  # a later overlapping box then sees no change there
             acc_h[y0:y1, :, j0:j1] += (x.reshape(-1, x1 - x0) @ k_h).reshape(y1 - y0, 3, j1 - j0) - bg_h
         for y0, y1, _, _, j0, j1, *_ in boxes:
-            h[y0:y1, :, j0:j1] = _to_uint8(acc_h[y0:y1, :, j0:j1].copy())
+            _round(acc_h[y0:y1, :, j0:j1], out=h[y0:y1, :, j0:j1])
         for y0, y1, _, _, j0, j1, p0, p1, _, k_v, _, bg_v in boxes:
             x = h[y0:y1, :, j0:j1].reshape(y1 - y0, -1)  # a copy
             h[y0:y1, :, j0:j1] = self._h_bg[y0:y1, :, j0:j1]
             acc_v[p0:p1, :, j0:j1] += (k_v @ x).reshape(p1 - p0, 3, j1 - j0) - bg_v
-        return _to_uint8(acc_v).transpose(0, 2, 1).astype(np.uint8)
+        return _round(acc_v).transpose(0, 2, 1).astype(np.uint8)
 
-    # -- rendering ------------------------------------------------------------------------------------------
+    # -- frames -------------------------------------------------------------------------------------------------
     def render(self, positions) -> np.ndarray:
-        """Same contract and (expected) same bytes as :func:`render_cubes_reference`. Not thread-safe."""
+        """Same contract and same bytes as :func:`render_cubes_reference`: uint8 (50, 50, 3)."""
         pos = _check_positions(positions)
         occupied = {(r, c): i for i, (r, c) in enumerate(pos.tolist())}
-        if not self._clean:  # an earlier call was interrupted
+        if not self._clean:  # an earlier call was interrupted half-way
             np.copyto(self._canvas, self._bg32)
             np.copyto(self._h, self._h_bg)
         self._clean = False
-        canvas, table = self._canvas, self._table  # canvas: RGBA packed in uint32, so a pixel is one element
+        canvas = self._canvas
         cells = sorted(occupied, key=self._rank.__getitem__)
         for cell in cells:
             ci = occupied[cell] % len(CUBE_COLOURS)
-            missing = frozenset(d for d in _SIDES if self._neighbour(cell, d) in occupied)
-            const_idx, codes, palette, dep_idx, slots = self._program(cell, missing)
+            missing = 0
+            for bit, nb in self._neighbours[cell]:
+                if nb in occupied:
+                    missing |= bit
+            const_idx, codes, palette, dep_idx, slots = self._programs.get((cell, missing)) or \
+                self._program(cell, missing)
             canvas[const_idx] = palette[ci].take(codes)
             if slots:
                 px = canvas[dep_idx].view(np.uint8).reshape(-1, 4)
                 d = px[:, :3].copy()
                 idx = np.empty(d.shape, np.intp)
+                table = self._tables[ci]
                 for n, base in slots:
-                    np.add(base[ci], d[:n], out=idx[:n])
+                    np.add(base, d[:n], out=idx[:n])
                     table.take(idx[:n], out=d[:n])
                 px[:, :3] = d
                 canvas[dep_idx] = px.view(np.uint32).ravel()
-        out = self._resize(cells)
+        frame = self._resize(cells)
         self._clean = True
-        return out
+        return frame
 
-    def verify(self, positions=((3, 4), (0, 1), (3, 0), (4, 4), (1, 2))) -> None:
-        """Raise if the replay differs from a matplotlib reference render of ``positions``."""
+    def verify(self, positions=_GOLDEN_STATE) -> None:
+        """Raise RuntimeError if the replay of ``positions`` differs from the matplotlib reference."""
         if not np.array_equal(self.render(positions), render_cubes_reference(positions)):
-            raise RuntimeError("FastCubesRenderer does not reproduce the matplotlib reference on this install; "
-                               "use render_cubes_reference (matplotlib 3.7-3.8 expected)")
+            raise RuntimeError("FastCubesRenderer does not match the matplotlib reference on this install "
+                               "(matplotlib 3.7-3.8 expected); use render_cubes_reference")
 
 
 _FAST: FastCubesRenderer | None = None
 
 
 def fast_renderer() -> FastCubesRenderer:
-    """The shared, lazily built :class:`FastCubesRenderer`."""
+    """The shared :class:`FastCubesRenderer`, built (precompiled and verified) on first use."""
     global _FAST
     if _FAST is None:
-        _FAST = FastCubesRenderer()
+        _FAST = FastCubesRenderer(verify=True, precompile=True)
     return _FAST
 
 
 def render_cubes_fast(positions) -> np.ndarray:
-    """Fast Cubes frame, uint8 (50, 50, 3); bit-identical to :func:`render_cubes_reference` (see module doc)."""
+    """A Cubes frame from the shared fast renderer: uint8 (50, 50, 3), identical to the reference's."""
     return fast_renderer().render(positions)
 
 
 # --------------------------------------------------------------------------------------------------------------
-# comparison and timing
+# agreement and speed
 # --------------------------------------------------------------------------------------------------------------
 def random_states(num_states: int, seed: int = 0, num_objects: int = 5) -> np.ndarray:
-    """[N, K, 2] random valid states: K objects on distinct cells, from ``np.random.default_rng(seed)``."""
+    """[N, K, 2] valid states (K objects on distinct cells), drawn with ``np.random.default_rng(seed)``."""
     rng = np.random.default_rng(seed)
     cells = np.stack([rng.choice(GRID * GRID, size=num_objects, replace=False) for _ in range(num_states)])
     return np.stack(np.divmod(cells, GRID), axis=-1).reshape(num_states, num_objects, 2)
 
 
-def time_renderers(states) -> dict:
-    """Render ``states`` with both renderers; return both frame stacks and ms per frame of each."""
-    fast = fast_renderer()  # built (and verified) before the clock starts
-    t0 = time.perf_counter()
-    fast_frames = np.stack([fast.render(s) for s in states])
-    t1 = time.perf_counter()
-    ref_frames = np.stack([render_cubes_reference(s) for s in states])
-    t2 = time.perf_counter()
-    return {"fast": fast_frames, "reference": ref_frames, "fast_ms_per_frame": 1e3 * (t1 - t0) / len(states),
-            "reference_ms_per_frame": 1e3 * (t2 - t1) / len(states), "fast_build_s": fast.build_seconds}
+def time_renderers(states, chunk: int = 50) -> dict:
+    """Render ``states`` with both renderers, alternating chunks so both see the same machine load.
+
+    Returns both frame stacks, ms per frame of each, and the shared fast renderer's build time (its build is
+    outside the clock).
+    """
+    fast = fast_renderer()
+    render_cubes_reference(states[0])  # the reference figure is made outside the clock too
+    frames = {"fast": [], "reference": []}
+    seconds = {"fast": 0.0, "reference": 0.0}
+    for start in range(0, len(states), chunk):
+        for name, fn in (("fast", fast.render), ("reference", render_cubes_reference)):
+            t0 = time.perf_counter()
+            frames[name].extend(fn(s) for s in states[start:start + chunk])
+            seconds[name] += time.perf_counter() - t0
+    return {"fast": np.stack(frames["fast"]), "reference": np.stack(frames["reference"]),
+            "fast_ms_per_frame": 1e3 * seconds["fast"] / len(states),
+            "reference_ms_per_frame": 1e3 * seconds["reference"] / len(states),
+            "fast_build_s": fast.build_seconds}
 
 
 def compare_renderers(num_states: int, seed: int = 0) -> dict:
-    """Agreement and speed of the fast renderer against the reference on random states (0-255 scale)."""
+    """Agreement (0-255 scale, all pixels and channels) and speed of fast vs reference on random states."""
     run = time_renderers(random_states(num_states, seed))
     diff = np.abs(run["fast"].astype(np.int16) - run["reference"].astype(np.int16))
     return {

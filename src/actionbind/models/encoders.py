@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 
 def mlp(inp: int, hidden: int, out: int) -> nn.Sequential:
@@ -50,13 +51,27 @@ class Encoder(nn.Module):
         self.mlp = mlp(side * side, hidden, embed_dim)
         self.num_slots = num_slots
 
+        self.patchify = kind == "small"  # stride == kernel: the first conv is a matmul over disjoint patches
+
+    def extract(self, obs: torch.Tensor) -> torch.Tensor:
+        """Slot maps [B, K, h, w]. The small encoder's first conv runs as a patch matmul (same maths as the
+        Conv2d, but its backward is a plain matmul rather than a slow strided-conv kernel)."""
+        if not self.patchify:
+            return self.cnn(obs)
+        conv = self.cnn[0]
+        B, C, H, W = obs.shape
+        k = conv.kernel_size[0]
+        patches = obs.reshape(B, C, H // k, k, W // k, k).permute(0, 2, 4, 1, 3, 5)   # [B, h, w, C, k, k]
+        x = F.linear(patches.reshape(B, H // k, W // k, C * k * k), conv.weight.flatten(1), conv.bias)  # [B, h, w, 32]
+        return self.cnn[1:](x.permute(0, 3, 1, 2))              # [B, K, h, w]
+
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        maps = self.cnn(obs)                                    # [B, K, h, w]
+        maps = self.extract(obs)                                # [B, K, h, w]
         h = maps.flatten(2)                                     # [B, K, h*w]
         h = self.mlp[:-1](h)                                    # [B, K, H]
         last = self.mlp[-1]
         with torch.autocast(h.device.type, enabled=False):
-            return nn.functional.linear(full_precision(h), last.weight, last.bias)  # [B, K, D] fp32
+            return F.linear(full_precision(h), last.weight, last.bias)  # [B, K, D] fp32
 
 
 def full_precision(x: torch.Tensor) -> torch.Tensor:

@@ -11,9 +11,9 @@ Two implementations share one set of parameters:
 * :meth:`TransitionGNN.reference` follows the original code: an explicit edge list, concatenated inputs,
   full MLPs and a scatter-add over receivers.
 * The fast path (:meth:`edge_aggregate`, :meth:`node_pre`, :meth:`node_out`) is mathematically the same but
-  (1) splits the first edge Linear over [z_i, z_j] into two per-slot products added by broadcasting,
-  (2) sums the K-1 messages *before* the edge MLP's last Linear (it is affine, so
-  ``sum_j (W h_ij + b) = W sum_j h_ij + (K-1) b``), and (3) splits the node MLP's first Linear into its
+  (1) sums the K-1 messages *before* the edge MLP's last Linear (it is affine, so
+  ``sum_j (W h_ij + b) = W sum_j h_ij + (K-1) b``), saving a third of the edge matmuls, and (2) splits the
+  node MLP's first Linear into its
   state, action and aggregate columns, so callers can add the action's contribution ``W_a a`` per slot
   without re-running the rest: the key to exact hard attention in two node passes instead of K GNN passes.
 """
@@ -44,18 +44,10 @@ class TransitionGNN(nn.Module):
         """Summed incoming messages per slot: [B, K, D] -> [B, K, H] (None when K = 1)."""
         if self.edge is None:
             return None
-        lin1, _, lin2, norm, _, lin3 = self.edge
-        D, K = self.D, self.K
-        with torch.autocast(z.device.type, enabled=False):  # tiny 2D -> H products, keep fp32
-            zr = F.linear(z, lin1.weight[:, :D], lin1.bias)     # [B, K, H] receiver part (+ bias)
-            zs = F.linear(z, lin1.weight[:, D:])                # [B, K, H] sender part
-        if torch.is_autocast_enabled(z.device.type):           # run the big pair tensors in low precision
-            dtype = torch.get_autocast_dtype(z.device.type)
-            zr, zs = zr.to(dtype), zs.to(dtype)
-        pairs = (zr[:, :, None] + zs[:, None, :]).flatten(1, 2)  # [B, K*K, H] all ordered pairs
-        # Drop the diagonal with a strided view: after the first entry, rows of K+1 start at each (i, i+1).
-        pairs = pairs[:, 1:].unflatten(1, (K - 1, K + 1))[:, :, :K].reshape(-1, K * (K - 1), self.H)
-        h = torch.relu(pairs)                                   # [B, K(K-1), H] receiver-major
+        _, _, lin2, norm, _, lin3 = self.edge
+        K = self.K
+        pairs = torch.cat([z[:, self.recv], z[:, self.send]], -1)  # [B, K(K-1), 2D] receiver-major, tiny
+        h = torch.relu(self.edge[0](pairs))                      # [B, K(K-1), H]
         h = torch.relu(norm(lin2(h)))                           # [B, K(K-1), H]
         h = h.unflatten(1, (K, K - 1)).sum(2)                   # [B, K, H] sum over senders
         return F.linear(h, lin3.weight, lin3.bias * (K - 1))    # [B, K, H]
