@@ -73,3 +73,16 @@ def test_pong_collect_train_eval(tmp_path):
     run("collect", "shapes-eval", "--episodes", "5", "--out", "data/s.h5", cwd=tmp_path)
     p = run("train", "pong-hard", "--train-data", "data/s.h5", "--epochs", "1", cwd=tmp_path, ok=False)
     assert p.returncode == 1 and "3 channels but model.in_channels is 6" in p.stderr
+
+
+def test_demo_smoke(tmp_path):
+    p = run("demo", "--workdir", "d", "--train-episodes", "3", "--eval-episodes", "20", "--epochs", "1", cwd=tmp_path)
+    assert "shapes-hard (demo)" in p.stdout and "shapes-hard (paper)" in p.stdout and "98.7" in p.stdout
+
+
+def test_bench_smoke(tmp_path):
+    p = run("bench", "--models", "hard", "--encoders", "small", "--batch", "16", "--steps", "1",
+            "--reference-steps", "1", "--eval-episodes", "20", "--cubes-frames", "0", "--out", "b.json", cwd=tmp_path)
+    res = json.loads((tmp_path / "b.json").read_text())
+    assert {r["path"] for r in res["training"]} == {"fast", "reference"}
+    assert res["speedups"] and res["eval"]["episodes"] == 20 and "speed-up" in p.stdout

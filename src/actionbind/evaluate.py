@@ -23,6 +23,7 @@ from actionbind.metrics.correlation import slot_correlation
 from actionbind.metrics.ranking import duplicate_pairs, positive_ranks, ranking_metrics
 from actionbind.models.world_model import WorldModel
 from actionbind.precision import autocast, resolve_device, resolve_precision
+from actionbind.train import check_data_fits
 from actionbind import runs
 
 
@@ -68,7 +69,6 @@ def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] =
     model, cfg = runs.load_model(run_dir, weights, device=str(dev))
     ep = load_episodes(data)
     paths = PathSet(ep, cfg.action_encoding)
-    from actionbind.train import check_data_fits
     check_data_fits(cfg, paths.channels, paths.action_dim, ep.frames.shape[-2], str(data))
     if max(horizons) > paths.steps:
         raise ActionbindError(f"{data}: episodes have {paths.steps} steps, horizon {max(horizons)} requested")

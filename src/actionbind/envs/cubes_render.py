@@ -4,35 +4,38 @@ The Cubes frames of Biza et al. (2022), "Binding Actions to Objects in World Mod
 of C-SWM), are matplotlib ``voxels`` renders squeezed to 50 x 50 by Pillow. The recipe, its golden checksums and
 its version caveats are in ``shared/spec/gridworlds.md`` (sections 4 and 6).
 
-:func:`render_cubes_reference` follows the recipe literally: one matplotlib 3D render per frame. Matplotlib 3.7
-and 3.8 reproduce the paper's (matplotlib 3.5.1) frames bit for bit. From 3.9 on, ``voxels`` autoscales z to the
-filled layer only, so the cubes turn into tall pillars, and the pane and axis-line geometry moves too; a warning
-is issued there, and the package pins ``matplotlib>=3.7,<3.9``.
+:func:`render_cubes_reference` follows the recipe literally, one matplotlib 3D render per frame (about 11 ms
+with the figure reused, about 22 ms with a new figure per frame). Matplotlib 3.7 and 3.8 reproduce the paper's
+matplotlib 3.5.1 frames bit for bit. From 3.9 on, ``voxels`` autoscales z to the filled layer only, so the cubes
+become tall pillars, and the pane and axis-line geometry moves too; a warning is issued there, and the package
+pins ``matplotlib>=3.7,<3.9``.
 
-:class:`FastCubesRenderer` replays that render with numpy. ``voxels`` autoscales to the full 5 x 5 x 5 grid
-whatever is filled, so the projection never depends on the state and every drawing operation can be recorded
-once with matplotlib:
+:class:`FastCubesRenderer` replays that render with numpy, in under 1 ms per frame. ``voxels`` autoscales to
+the full 5 x 5 x 5 grid whatever is filled, so the projection never depends on the state, and every drawing
+operation can be recorded once with matplotlib:
 
 * the background (panes and axis lines, no cubes) is rendered once;
 * for each cell and face direction, the anti-aliasing coverage of the face fill and of its black outline is read
-  from renders on a transparent canvas (there the alpha that Agg writes is the coverage itself);
+  from renders on a transparent canvas (there, the alpha that Agg writes is the coverage itself);
 * Agg paints an opaque colour ``c`` with partial coverage ``a`` over an opaque pixel ``d`` as
   ``(256*c*a + 255*d*(256-a)) // (65280+a)`` and copies it under full coverage; the replay uses that integer
   rule, in matplotlib's order: cubes by the key Axes3D sorts the per-voxel collections with (their minimum
-  projected depth, far first), faces by their mean projected depth, fill then outline; the side faces that two
-  adjacent cubes share are left out, as ``voxels`` does;
-* per (cell, faces left out) the ops are compiled once: a pixel that some op covers fully ends with a fixed
-  colour (a palette entry per cube colour); the few hundred anti-aliased pixels per cube keep their short chain
-  of blends, each one a look-up in a (colour, coverage, canvas value) table;
+  projected depth, far first), faces by their mean projected depth, fill then outline. The side faces that two
+  adjacent cubes share are left out, as ``voxels`` does; this changes the pixels along the seam, so the ops are
+  compiled per (cell, faces left out), 256 cases;
+* a pixel that some op covers fully ends with a colour that does not depend on what lies below (a palette entry
+  per cube colour); the few hundred anti-aliased pixels of a cube keep their short chain of blends, each a
+  look-up in a (colour channel, coverage, canvas value) table;
 * Pillow's LANCZOS is reproduced with Pillow's own fixed-point weights (22 fractional bits; horizontal pass
   first, rounding and clipping after each pass) as float64 matrix products, which are exact on these integers.
-  Before rounding a pass is linear, so only the accumulators around the cubes are corrected, on top of the
-  resized background.
+  Before rounding a pass is linear, so a frame only corrects the background's accumulators around its cubes.
 
-The replay is therefore bit-identical to the reference, not an approximation: there is no residual error on
-matplotlib 3.7/3.8 (:func:`compare_renderers` measures it). Its assumptions (matplotlib's draw order, Agg's
-blend, Pillow's weights) are checked at build time against one reference render (``verify=True``), which
-raises if an install breaks them. This module never imports torch.
+There is no residual error: on matplotlib 3.7/3.8 the replay is bit-identical to the reference (all 2000 random
+states of ``compare_renderers(2000)``, and the golden checksums). Its assumptions (draw order, Agg's blend,
+Pillow's weights) are checked after each build against one reference render (``verify=True``). Compositing
+pre-rendered RGBA cube sprites instead would not be exact: Agg truncates to 8 bits after each of the up to 12
+fill and outline blends of a cube, and the faces that neighbours share would wrongly stay. This module never
+imports torch.
 """
 from __future__ import annotations
 
@@ -63,9 +66,7 @@ def _check_positions(positions) -> np.ndarray:
     return pos
 
 
-# --------------------------------------------------------------------------------------------------------------
-# the matplotlib scene
-# --------------------------------------------------------------------------------------------------------------
+# -- the matplotlib scene --------------------------------------------------------------------------------------------
 def _new_scene(transparent: bool = False):
     """Figure and 3D axes of the recipe; ``transparent`` hides figure, axes patch, panes and axis lines."""
     import matplotlib
@@ -149,9 +150,7 @@ def render_cubes_reference(positions) -> np.ndarray:
     return np.asarray(Image.fromarray(crop).resize((OUT, OUT), lanczos), dtype=np.uint8)
 
 
-# --------------------------------------------------------------------------------------------------------------
-# Pillow's LANCZOS and Agg's blend, in numpy
-# --------------------------------------------------------------------------------------------------------------
+# -- Pillow's LANCZOS and Agg's blend, in numpy ----------------------------------------------------------------------
 def _lanczos_weights(in_size: int, out_size: int):
     """Pillow's integer LANCZOS weights as an [out, in] float64 matrix, and each output's input window."""
     def sinc(x):
@@ -160,13 +159,14 @@ def _lanczos_weights(in_size: int, out_size: int):
     scale = in_size / out_size
     filterscale = max(scale, 1.0)
     support = 3.0 * filterscale
+    ss = 1.0 / filterscale
     weights, windows = np.zeros((out_size, in_size)), []
     for o in range(out_size):
         centre = (o + 0.5) * scale
         lo, hi = max(int(centre - support + 0.5), 0), min(int(centre + support + 0.5), in_size)
         w = []
         for x in range(lo, hi):
-            t = (x - centre + 0.5) / filterscale
+            t = (x - centre + 0.5) * ss
             w.append(sinc(t) * sinc(t / 3.0) if -3.0 <= t < 3.0 else 0.0)
         total = 0.0
         for v in w:  # summed left to right, as Pillow does
@@ -191,15 +191,14 @@ def _blend(dst: np.ndarray, colour: np.ndarray, cover: np.ndarray) -> np.ndarray
     return np.where(cover == 255, colour, out)
 
 
-# --------------------------------------------------------------------------------------------------------------
-# the fast renderer
-# --------------------------------------------------------------------------------------------------------------
+# -- the fast renderer -----------------------------------------------------------------------------------------------
 class FastCubesRenderer:
     """Bit-exact numpy replay of :func:`render_cubes_reference` (see the module docstring). Not thread-safe.
 
-    The build renders about a hundred small matplotlib scenes. A cube's ops are compiled per (cell, side faces
-    left out for neighbours), 256 cases: on first use, or all at build with ``precompile=True`` (about a second
-    more and ~25 MB). ``verify`` compares one frame with the reference after the build.
+    The build renders about a hundred small matplotlib scenes (~0.4 s). A cube's ops are compiled per (cell,
+    side faces left out for neighbours), 256 cases: on first use (a few ms each), or all during the build with
+    ``precompile=True`` (~0.4 s more; ~30 MB in all). ``verify`` then checks one frame against the reference.
+    ``build_seconds`` is the build time without that check.
     """
 
     def __init__(self, verify: bool = True, precompile: bool = False):
@@ -251,7 +250,8 @@ class FastCubesRenderer:
             self._dirs[cell] = dirs
             # Poly3DCollection sorts its faces far first (stably); leaving faces out keeps the others' order
             self._face_order[cell] = [dirs[j] for j in sorted(range(6), key=mean_z.__getitem__, reverse=True)]
-        self._rank = {cell: i for i, cell in enumerate(sorted(polys, key=depth.__getitem__, reverse=True))}
+        # ties keep voxels' insertion order, which is row-major
+        self._rank = {c: i for i, c in enumerate(sorted(sorted(polys), key=depth.__getitem__, reverse=True))}
         # shaded face colours and the outline colour, as Agg rounds them to 8 bits: floor(255 x + 0.5)
         self._colours = {}
         for ci, name in enumerate(CUBE_COLOURS):
@@ -357,49 +357,63 @@ class FastCubesRenderer:
 
     # -- Pillow's resize, corrected around the cubes ------------------------------------------------------------
     def _init_resize(self):
+        """Accumulators are kept as [output col j, channel, row] so that a box's rows are contiguous."""
         kh, win_h = _lanczos_weights(CROP_W, OUT)
         kv, win_v = _lanczos_weights(CROP_H, OUT)
         kh, kv = kh / (1 << _PREC), kv / (1 << _PREC)  # exact; the rounding offset 0.5 sits in the background
-        bg_t = self._bg.transpose(0, 2, 1).astype(np.float64)  # [240, 3, 490]
-        self._acc_h_bg = bg_t @ kh.T + 0.5  # horizontal pass first, as in Pillow: [240, 3, 50]
+        bg_t = self._bg.transpose(0, 2, 1).astype(np.float64)  # [row, channel, col]
+        self._acc_h_bg = (bg_t @ kh.T).transpose(2, 1, 0) + 0.5  # horizontal pass first, as Pillow: [j, c, y]
         self._h_bg = _round(self._acc_h_bg.copy())
-        self._acc_v_bg = (kv @ self._h_bg.reshape(CROP_H, -1)).reshape(OUT, 3, OUT) + 0.5
-        self._boxes = {}
+        self._acc_v_bg = self._h_bg @ kv.T + 0.5  # [j, c, p]
+        self._bg32 = np.concatenate([self._bg, np.zeros((CROP_H, CROP_W, 1), np.uint8)], -1).view(np.uint32).ravel()
+        self._canvas = self._bg32.copy()  # RGBA packed in uint32: a pixel is one element, so scatters are cheap
+        self._acc_h, self._h, self._acc_v = self._acc_h_bg.copy(), self._h_bg.copy(), self._acc_v_bg.copy()
+        canvas, bg = self._canvas.reshape(CROP_H, CROP_W), self._bg32.reshape(CROP_H, CROP_W)
+        rgb = self._canvas.view(np.uint8).reshape(CROP_H, CROP_W, 4)[..., :3]
+        bufs = [np.empty(n) for n in (32768, 8192, 8192)]  # scratch, shared by the boxes
+
+        def scratch(i, *shape):
+            return bufs[i][:math.prod(shape)].reshape(shape)
+
+        self._boxes = {}  # per cell: views on the persistent buffers and the box's weights
         for cell, (y0, y1, x0, x1) in self._bbox.items():
             j = [j for j, (lo, hi) in enumerate(win_h) if lo < x1 and x0 < hi]  # outputs the box reaches
             p = [p for p, (lo, hi) in enumerate(win_v) if lo < y1 and y0 < hi]
             j0, j1, p0, p1 = j[0], j[-1] + 1, p[0], p[-1] + 1
-            k_h, k_v = np.ascontiguousarray(kh[j0:j1, x0:x1].T), np.ascontiguousarray(kv[p0:p1, y0:y1])
+            hh, ww, nj, npp = y1 - y0, x1 - x0, j1 - j0, p1 - p0
+            k_h, k_v = np.ascontiguousarray(kh[j0:j1, x0:x1]), np.ascontiguousarray(kv[p0:p1, y0:y1].T)
             # the background's share of the box products, taken out again per frame
-            bg_h = (bg_t[y0:y1, :, x0:x1].reshape(-1, x1 - x0) @ k_h).reshape(y1 - y0, 3, j1 - j0)
-            bg_v = (k_v @ self._h_bg[y0:y1, :, j0:j1].reshape(y1 - y0, -1)).reshape(p1 - p0, 3, j1 - j0)
-            self._boxes[cell] = (y0, y1, x0, x1, j0, j1, p0, p1, k_h, k_v, bg_h, bg_v)
-        self._bg32 = np.concatenate([self._bg, np.zeros((CROP_H, CROP_W, 1), np.uint8)], -1).view(np.uint32).ravel()
-        self._canvas = self._bg32.copy()  # RGBA packed in uint32: a pixel is one element, so scatters are cheap
-        self._canvas_rgb = self._canvas.view(np.uint8).reshape(CROP_H, CROP_W, 4)[..., :3]
-        self._acc_h, self._h, self._acc_v = self._acc_h_bg.copy(), self._h_bg.copy(), self._acc_v_bg.copy()
-        self._buf = np.empty(max((b[1] - b[0]) * 3 * (b[3] - b[2]) for b in self._boxes.values()))
+            bg_h = (k_h @ bg_t[y0:y1, :, x0:x1].reshape(-1, ww).T).reshape(nj, hh, 3).transpose(0, 2, 1)
+            h_box = self._h[j0:j1, :, y0:y1]
+            bg_v = (self._h_bg[j0:j1, :, y0:y1].reshape(-1, hh) @ k_v).reshape(nj, 3, npp)
+            x, t, tv = scratch(0, hh, 3, ww), scratch(1, nj, hh, 3), scratch(2, nj * 3, npp)
+            self._boxes[cell] = (
+                (rgb[y0:y1, x0:x1].transpose(0, 2, 1), x, canvas[y0:y1, x0:x1], bg[y0:y1, x0:x1], k_h,
+                 x.reshape(-1, ww).T, t.reshape(nj, -1), self._acc_h[j0:j1, :, y0:y1], t.transpose(0, 2, 1),
+                 bg_h.copy()),
+                (h_box, h_box.reshape(-1, hh), k_v, tv, self._h_bg[j0:j1, :, y0:y1], self._acc_v[j0:j1, :, p0:p1],
+                 tv.reshape(nj, 3, npp), bg_v))
         self._clean = True
 
     def _resize(self, cells) -> np.ndarray:
         """LANCZOS of the canvas, whose changes lie in the boxes of ``cells``; puts the background back."""
         boxes = [self._boxes[cell] for cell in cells]
-        canvas, bg = self._canvas.reshape(CROP_H, CROP_W), self._bg32.reshape(CROP_H, CROP_W)
-        acc_h, h, acc_v = self._acc_h, self._h, self._acc_v
-        np.copyto(acc_h, self._acc_h_bg)
-        np.copyto(acc_v, self._acc_v_bg)
-        for y0, y1, x0, x1, j0, j1, _, _, k_h, _, bg_h, _ in boxes:
-            x = self._buf[:(y1 - y0) * 3 * (x1 - x0)].reshape(y1 - y0, 3, x1 - x0)
-            np.copyto(x, self._canvas_rgb[y0:y1, x0:x1].transpose(0, 2, 1))
-            canvas[y0:y1, x0:x1] = bg[y0:y1, x0:x1]  # a later overlapping box then sees no change there
-            acc_h[y0:y1, :, j0:j1] += (x.reshape(-1, x1 - x0) @ k_h).reshape(y1 - y0, 3, j1 - j0) - bg_h
-        for y0, y1, _, _, j0, j1, *_ in boxes:
-            _round(acc_h[y0:y1, :, j0:j1], out=h[y0:y1, :, j0:j1])
-        for y0, y1, _, _, j0, j1, p0, p1, _, k_v, _, bg_v in boxes:
-            x = h[y0:y1, :, j0:j1].reshape(y1 - y0, -1)  # a copy
-            h[y0:y1, :, j0:j1] = self._h_bg[y0:y1, :, j0:j1]
-            acc_v[p0:p1, :, j0:j1] += (k_v @ x).reshape(p1 - p0, 3, j1 - j0) - bg_v
-        return _round(acc_v).transpose(0, 2, 1).astype(np.uint8)
+        np.copyto(self._acc_h, self._acc_h_bg)
+        np.copyto(self._acc_v, self._acc_v_bg)
+        for (src, x, canvas, bg, k_h, x2, t, acc, t3, bg_h), _ in boxes:
+            np.copyto(x, src)
+            np.copyto(canvas, bg)  # a later overlapping box then sees no change there
+            np.matmul(k_h, x2, out=t)
+            np.add(acc, t3, out=acc)
+            np.subtract(acc, bg_h, out=acc)
+        for (*_, acc, _, _), (h, *_) in boxes:
+            _round(acc, out=h)
+        for _, (h, h2, k_v, tv, h_bg, acc, tv3, bg_v) in boxes:
+            np.matmul(h2, k_v, out=tv)
+            np.copyto(h, h_bg)  # as for the canvas
+            np.add(acc, tv3, out=acc)
+            np.subtract(acc, bg_v, out=acc)
+        return _round(self._acc_v).transpose(2, 0, 1).astype(np.uint8, order="C")
 
     # -- frames -------------------------------------------------------------------------------------------------
     def render(self, positions) -> np.ndarray:
@@ -458,9 +472,7 @@ def render_cubes_fast(positions) -> np.ndarray:
     return fast_renderer().render(positions)
 
 
-# --------------------------------------------------------------------------------------------------------------
-# agreement and speed
-# --------------------------------------------------------------------------------------------------------------
+# -- agreement and speed ---------------------------------------------------------------------------------------------
 def random_states(num_states: int, seed: int = 0, num_objects: int = 5) -> np.ndarray:
     """[N, K, 2] valid states (K objects on distinct cells), drawn with ``np.random.default_rng(seed)``."""
     rng = np.random.default_rng(seed)
