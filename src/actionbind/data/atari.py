@@ -211,9 +211,9 @@ def _ram_keys(rams: Iterable | np.ndarray | None) -> set[bytes]:
 
 def read_start_rams(path: str | Path) -> np.ndarray:
     """uint8 [E, 128]: the RAM of ``obs_0`` of every episode of an Atari dataset (without loading frames)."""
-    from actionbind.data.hdf5 import _open  # validates the file and names it in errors
+    from actionbind.data.hdf5 import open_dataset  # validates the file and names it in errors
 
-    with _open(path) as f:
+    with open_dataset(path) as f:
         if "ram" not in f:
             raise ActionbindError(f"{path} has no 'ram' dataset; is it an Atari dataset?")
         return f["ram"][:, 0]

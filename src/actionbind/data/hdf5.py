@@ -188,11 +188,12 @@ def _decode(v: Any) -> Any:
 
 def read_attrs(path: str | os.PathLike) -> dict[str, Any]:
     """The attributes of a dataset file, validated to be an actionbind dataset."""
-    with _open(path) as f:
+    with open_dataset(path) as f:
         return {k: _decode(v) for k, v in f.attrs.items()}
 
 
-def _open(path: str | os.PathLike) -> h5py.File:
+def open_dataset(path: str | os.PathLike) -> h5py.File:
+    """Open a dataset read-only after checking that it exists and is an actionbind dataset."""
     p = Path(path)
     if not p.exists():
         partial = p.with_name(p.name + ".partial")
@@ -214,7 +215,7 @@ def _open(path: str | os.PathLike) -> h5py.File:
 
 def load_episodes(path: str | os.PathLike, max_episodes: int | None = None) -> Episodes:
     """Load a whole dataset into memory, frames staying uint8."""
-    with _open(path) as f:
+    with open_dataset(path) as f:
         n = f["frames"].shape[0] if max_episodes is None else min(max_episodes, f["frames"].shape[0])
         try:
             frames = f["frames"][:n]
