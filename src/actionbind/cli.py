@@ -14,6 +14,7 @@ Every preset field can be overridden (``actionbind train shapes-hard --help`` li
 from __future__ import annotations
 
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -142,6 +143,10 @@ def cmd_demo(args: list[str]) -> int:
     return 0
 
 
+def _terminate(signum, frame):
+    raise KeyboardInterrupt
+
+
 VERBS = {"presets": cmd_presets, "collect": cmd_collect, "train": cmd_train, "eval": cmd_eval,
          "bench": cmd_bench, "demo": cmd_demo}
 
@@ -152,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         print(__doc__)
         return 0
     verb, rest = argv[0], argv[1:]
+    signal.signal(signal.SIGTERM, _terminate)  # `kill` cleans up like Ctrl-C: no half-written files
     if verb not in VERBS:
         print(f"actionbind: error: unknown command {verb!r}; expected one of {', '.join(VERBS)}", file=sys.stderr)
         return 2

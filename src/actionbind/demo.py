@@ -31,6 +31,8 @@ class DemoConfig:
     """Training presets to run."""
     seed: int = 0
     """Training seed."""
+    precision: str = "auto"
+    """Training numerics: auto (bf16 where the CPU is fast at it), fp32 or bf16."""
 
 
 def run_demo(cfg: DemoConfig) -> dict:
@@ -46,6 +48,7 @@ def run_demo(cfg: DemoConfig) -> dict:
     for name in cfg.models:
         base = presets.get(presets.TRAIN, name, "train")
         tcfg = replace(base, train_data=str(train_path), eval_data=str(eval_path), epochs=cfg.epochs, seed=cfg.seed,
+                       precision=cfg.precision,
                        out_dir=str(work / "runs"), run_name=f"{name}__seed{cfg.seed}__e{cfg.epochs}")
         run_dir = Path(tcfg.out_dir) / tcfg.run_name
         t = time.perf_counter()
