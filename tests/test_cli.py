@@ -86,3 +86,21 @@ def test_bench_smoke(tmp_path):
     res = json.loads((tmp_path / "b.json").read_text())
     assert {r["path"] for r in res["training"]} == {"fast", "reference"}
     assert res["speedups"] and res["eval"]["episodes"] == 20 and "speed-up" in p.stdout
+
+
+def test_terminated_collection_leaves_no_file(tmp_path):
+    import signal
+    import time
+
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    p = subprocess.Popen([sys.executable, "-m", "actionbind.cli", "collect", "shapes-train", "--episodes", "5000",
+                          "--out", "data/big.h5"], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while not (tmp_path / "data/big.h5.partial").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and "interrupted" in err
+    assert not (tmp_path / "data/big.h5").exists() and not (tmp_path / "data/big.h5.partial").exists()
