@@ -104,3 +104,13 @@ def test_terminated_collection_leaves_no_file(tmp_path):
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130 and "interrupted" in err
     assert not (tmp_path / "data/big.h5").exists() and not (tmp_path / "data/big.h5.partial").exists()
+
+
+def test_pickplace_collect_cli(tmp_path):
+    pytest.importorskip("pybullet")
+    p = run("collect", "pickplace-demos-three-towers", "--episodes", "1", "--out", "data/d.h5", cwd=tmp_path)
+    stats = json.loads(p.stdout[p.stdout.index("{"):])
+    assert stats["path"] == "data/d.h5" and (tmp_path / "data/d.h5").exists()
+    from actionbind.data.pickplace import load_pickplace
+    data = load_pickplace(tmp_path / "data/d.h5")
+    assert data.num_episodes == 1 and data["success"].all() and data.num_transitions == 6

@@ -46,7 +46,7 @@ def cmd_presets(args: list[str]) -> int:
 
 def cmd_collect(args: list[str]) -> int:
     from actionbind import presets
-    from actionbind.config import AtariCollectConfig
+    from actionbind.config import AtariCollectConfig, PickPlaceCollectConfig
 
     name, rest = _split_preset("collect", args, presets.COLLECT)
     default = presets.get(presets.COLLECT, name, "collect")
@@ -58,6 +58,13 @@ def cmd_collect(args: list[str]) -> int:
         stats = collect_atari(cfg.game, cfg.out_dir, train=cfg.train, valid=cfg.valid, test=cfg.test,
                               seeds=tuple(cfg.seeds), eps=cfg.eps, policy=warmstart_policy(cfg.game, cfg.policy),
                               workers=cfg.workers)
+    elif isinstance(cfg, PickPlaceCollectConfig):
+        from actionbind.data.pickplace import collect_pickplace_demos, collect_pickplace_train
+
+        if cfg.kind == "train":
+            stats = collect_pickplace_train(cfg.out, cfg.transitions, cfg.seed, workers=cfg.workers)
+        else:
+            stats = collect_pickplace_demos(cfg.task, cfg.out, cfg.episodes, cfg.seed, workers=cfg.workers)
     else:
         from actionbind.data.collect import collect_gridworld
 

@@ -195,3 +195,21 @@ class EvalConfig:
     """auto, cpu or cuda."""
     precision: Precision = "fp32"
     """Numerics of the forward passes (distances are always fp32)."""
+
+
+@dataclass(frozen=True)
+class PickPlaceCollectConfig:
+    kind: Literal["train", "demos"] = "train"
+    """train: noisy-expert tower-of-4 transitions; demos: successful noiseless expert demonstrations."""
+    task: str = "tower"
+    """Task of the demos: tower, wall, stairs, two-towers, three-towers (train data is always tower)."""
+    transitions: int = 200_000
+    """Training transitions (the paper: 200k)."""
+    episodes: int = 100
+    """Successful demos per task."""
+    seed: int = 0
+    """Collection seed (demos draw from their own seed stream, disjoint from training)."""
+    out: str = "data/pickplace-train.h5"
+    """Output HDF5 file; finished chunks live in <out>.parts/ until the merge, so a rerun resumes."""
+    workers: int = 1
+    """Worker processes, each with its own PyBullet client (results do not depend on it)."""

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from actionbind.config import AtariCollectConfig, CollectConfig, ModelConfig, TrainConfig
+from actionbind.config import AtariCollectConfig, CollectConfig, ModelConfig, PickPlaceCollectConfig, TrainConfig
 from actionbind.errors import ActionbindError
 
 # -- data -----------------------------------------------------------------------------------------------
@@ -29,6 +29,15 @@ COLLECT: dict[str, tuple[str, CollectConfig | AtariCollectConfig]] = {
              AtariCollectConfig("pong")),
     "spaceinvaders": ("Atari Space Invaders of Table 1: warm-started splits 10000/1000/1000, seeds 1/2/3",
                       AtariCollectConfig("spaceinvaders")),
+    "pickplace-train": ("pick and place (Fig. 1): 200k noisy-expert tower-of-4 transitions, seed 0",
+                        PickPlaceCollectConfig("train", workers=2)),
+    "pickplace-train-small": ("pick and place, CPU-sized: 10k training transitions, seed 0",
+                              PickPlaceCollectConfig("train", transitions=10_000, out="data/pickplace-train-small.h5",
+                                                     workers=2)),
+    **{f"pickplace-demos-{t}": (f"pick and place: 100 successful {t} expert demos (zero-shot eval)"
+                                if t != "tower" else "pick and place: 100 successful tower demos (training task)",
+                                PickPlaceCollectConfig("demos", task=t, seed=1, out=f"data/pickplace-demos-{t}.h5"))
+       for t in ("tower", "wall", "stairs", "two-towers", "three-towers")},
 }
 
 # -- training -------------------------------------------------------------------------------------------

@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
-import actionbind.envs  # noqa: F401  (registers the env ids)
+from actionbind.envs import GRIDWORLD_IDS  # importing registers the env ids
 from actionbind.data.hdf5 import EpisodeWriter
 from actionbind.envs.gridworld import NUM_OBJECTS
 from actionbind.errors import ActionbindError
@@ -24,9 +24,8 @@ CHUNK = 25  # episodes per worker task
 
 
 def _make(env_id: str, **kwargs) -> gym.Env:
-    if env_id not in gym.registry:
-        known = ", ".join(k for k in gym.registry if k.startswith("actionbind/"))
-        raise ActionbindError(f"unknown env {env_id!r}; known: {known}")
+    if env_id not in GRIDWORLD_IDS:
+        raise ActionbindError(f"unknown env {env_id!r} for grid-world collection; known: {', '.join(GRIDWORLD_IDS)}")
     return gym.make(env_id, **kwargs)
 
 

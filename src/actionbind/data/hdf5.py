@@ -173,7 +173,8 @@ class Episodes:
         return self.extras.get(key) if key else None
 
 
-def _decode(v: Any) -> Any:
+def decode_attr(v: Any) -> Any:
+    """An HDF5 attribute as a Python value (bytes -> str, JSON strings -> objects, numpy scalars -> Python)."""
     if isinstance(v, bytes):
         v = v.decode()
     if isinstance(v, str) and v[:1] in "[{":
@@ -189,7 +190,7 @@ def _decode(v: Any) -> Any:
 def read_attrs(path: str | os.PathLike) -> dict[str, Any]:
     """The attributes of a dataset file, validated to be an actionbind dataset."""
     with open_dataset(path) as f:
-        return {k: _decode(v) for k, v in f.attrs.items()}
+        return {k: decode_attr(v) for k, v in f.attrs.items()}
 
 
 def open_dataset(path: str | os.PathLike) -> h5py.File:
@@ -203,7 +204,7 @@ def open_dataset(path: str | os.PathLike) -> h5py.File:
         f = h5py.File(p, "r")
     except OSError as e:
         raise ActionbindError(f"{p} is not a readable HDF5 file ({e.__class__.__name__}: {e})") from None
-    if _decode(f.attrs.get("format")) != FORMAT:
+    if decode_attr(f.attrs.get("format")) != FORMAT:
         f.close()
         raise ActionbindError(f"{p} is not an actionbind dataset (attribute format != {FORMAT!r})")
     missing = [k for k in REQUIRED if k not in f]
@@ -223,7 +224,7 @@ def load_episodes(path: str | os.PathLike, max_episodes: int | None = None) -> E
             extras = {k: f[k][:n] for k in f.keys() if k not in REQUIRED}
         except OSError as e:
             raise ActionbindError(f"{path}: corrupt dataset ({e})") from None
-        attrs = {k: _decode(v) for k, v in f.attrs.items()}
+        attrs = {k: decode_attr(v) for k, v in f.attrs.items()}
     if frames.dtype != np.uint8:
         raise ActionbindError(f"{path}: frames must be uint8, found {frames.dtype}")
     T = actions.shape[1]

@@ -19,3 +19,9 @@ for _id, (_render, _steps) in GRIDWORLD_IDS.items():
     if _id not in registry:
         register(id=_id, entry_point="actionbind.envs.gridworld:GridWorld", max_episode_steps=_steps,
                  kwargs={"render_type": _render})
+
+# Robotic pick and place (needs the [robot] extra only when an env is made): ``task`` picks the goal check,
+# one of "tower" (training), "wall", "stairs", "two-towers", "three-towers".
+if "actionbind/PickPlace-v0" not in registry:
+    register(id="actionbind/PickPlace-v0", entry_point="actionbind.envs.pickplace.env:PickPlaceEnv",
+             kwargs={"task": "tower"})

@@ -1,0 +1,460 @@
+"""Pick-and-place datasets: noisy-expert training transitions and successful expert demos (spec §5, §7).
+
+The file layout is documented in :mod:`actionbind.data.pickplace_store`.
+
+Episodes (spec §7): training episodes end at the tower-of-4 goal, after 20 actions, or when invalid (a free
+cube left the workspace; the invalid transition is dropped). Episodes in which any zero-shot goal holds
+after an action are dropped (``dropped_zero_shot``). The file holds exactly ``transitions`` transitions;
+the last episode is cut to fit (``truncated``). Demos keep only episodes that reach the task's goal.
+
+Randomness, workers and resuming: attempt ``e`` draws everything from
+``SeedSequence(seed, spawn_key=(domain, e))`` (domain 0 training, 1 + task index demos), so attempts of
+the two kinds never share seeds. Attempts are grouped into chunks of ``chunk_size``; every finished chunk is
+written as a complete file ``<out>.parts/chunk-NNNNN.h5`` (atomically), and a rerun with the same settings
+skips the chunks it finds. The final file is the merge of the first chunks in index order, so it does not
+depend on the number of workers. The parts folder is removed after a successful merge unless
+``keep_parts``. Workers are spawned processes: a script calling with ``workers > 1`` needs an
+``if __name__ == "__main__":`` guard.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import shutil
+import time
+from collections import Counter, deque
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from actionbind.data.hdf5 import decode_attr
+from actionbind.envs.pickplace import config as C
+from actionbind.envs.pickplace.experts import NoisyDataPolicy, PlanExpert
+from actionbind.envs.pickplace.tasks import TASKS, TRAIN_TASK, check_task, zero_shot_goals
+from actionbind.data.pickplace_store import (ALL_FIELDS, ENV_ID, EPISODE_FIELDS, FORMAT, FORMAT_VERSION, RNG_SCHEME,
+                                             STATE_FIELDS, TRANSITION_FIELDS, PickPlaceData, PickPlaceWriter,
+                                             load_pickplace, open_pickplace)
+from actionbind.errors import ActionbindError
+
+__all__ = ["collect_pickplace_train", "collect_pickplace_demos", "load_pickplace", "open_pickplace", "PickPlaceData",
+           "PickPlaceWriter", "FORMAT", "FORMAT_VERSION", "ENV_ID"]
+
+# -- one episode -------------------------------------------------------------------------------------------
+
+@dataclass
+class EpisodeRecord:
+    """One stored episode: T actions and T + 1 states."""
+
+    states: dict[str, list] = field(default_factory=lambda: {k: [] for k in STATE_FIELDS})
+    actions: list = field(default_factory=list)
+    action_type: list = field(default_factory=list)
+    cube: list = field(default_factory=list)
+    expert: list = field(default_factory=list)
+    seed: int = 0
+    spawn: np.ndarray | None = None
+    yaw: np.ndarray | None = None
+    attempt: int = 0
+    success: bool = False
+    invalid: bool = False
+
+    def add_state(self, env, info: dict) -> None:
+        obs = env.last_observation
+        for k, v in (("crops", obs.crops), ("boxes", obs.boxes), ("held", obs.held),
+                     ("positions", info["positions"]), ("fallback", obs.fallback)):
+            self.states[k].append(v)
+
+    def add_action(self, info: dict, from_expert: bool) -> None:
+        self.actions.append(info["action"])
+        self.action_type.append(int(info["action_type"] == "place"))
+        self.cube.append(info["cube"])
+        self.expert.append(int(from_expert))
+
+    def drop_last(self) -> None:
+        """Forget the last transition and its state (an invalid episode's final action)."""
+        for k in STATE_FIELDS:
+            self.states[k].pop()
+        for lst in (self.actions, self.action_type, self.cube, self.expert):
+            lst.pop()
+
+    @property
+    def length(self) -> int:
+        return len(self.actions)
+
+
+def attempt_seeds(seed: int, domain: int, attempt: int) -> tuple[int, np.random.Generator]:
+    """(env reset seed, policy generator) of attempt ``attempt`` (see the module docstring)."""
+    reset_ss, policy_ss = np.random.SeedSequence(int(seed), spawn_key=(int(domain), int(attempt))).spawn(2)
+    return int(reset_ss.generate_state(1, np.uint64)[0]), np.random.default_rng(policy_ss)
+
+
+def _start(env, seed: int, attempt: int, domain: int):
+    reset_seed, rng = attempt_seeds(seed, domain, attempt)
+    _, info = env.reset(seed=reset_seed)
+    ep = EpisodeRecord(seed=reset_seed, spawn=info["spawn"], yaw=info["yaw"], attempt=attempt)
+    ep.add_state(env, info)
+    return ep, info, rng
+
+
+def train_episode(env, policy: NoisyDataPolicy, seed: int, attempt: int) -> EpisodeRecord | str:
+    """One training episode (spec §7) or the reason it is dropped: "zero_shot" or "empty" (invalid at once)."""
+    ep, info, rng = _start(env, seed, attempt, 0)
+    while True:
+        action, from_expert = policy.act(info["positions"], info["held"], rng)
+        _, _, terminated, truncated, info = env.step(action)
+        ep.add_action(info, from_expert)
+        ep.add_state(env, info)
+        if info["invalid"]:
+            ep.invalid = True
+            ep.drop_last()
+            break
+        if zero_shot_goals(info["positions"], info["held"]):
+            return "zero_shot"
+        if terminated or truncated:
+            ep.success = bool(info["success"])
+            break
+    return ep if ep.length else "empty"
+
+
+def demo_episode(env, task: str, seed: int, attempt: int) -> EpisodeRecord | str:
+    """One noiseless expert demo of ``task`` or why it is not kept: "no_plan", "invalid", "failed"."""
+    ep, info, _ = _start(env, seed, attempt, 1 + TASKS.index(task))
+    expert = PlanExpert(task)
+    if not expert.reset(info["positions"]):
+        return "no_plan"
+    while not expert.done:
+        _, _, terminated, truncated, info = env.step(expert.act(info["positions"], info["held"]))
+        ep.add_action(info, True)
+        ep.add_state(env, info)
+        if info["invalid"]:
+            return "invalid"
+        if terminated or truncated:
+            break
+    if not info["success"]:
+        return "failed"
+    ep.success = True
+    return ep
+
+
+# -- files -----------------------------------------------------------------------------------------------
+
+def _arrays(episodes: list[EpisodeRecord], first_episode: int = 0, first_state: int = 0) -> dict[str, np.ndarray]:
+    """Stack records into the file layout, indices offset by the given episode and state counts."""
+    out: dict[str, list] = {k: [] for k in ALL_FIELDS}
+    s = first_state
+    for i, ep in enumerate(episodes):
+        for k in STATE_FIELDS:
+            out[k].extend(ep.states[k])
+        T = ep.length
+        out["actions"].extend(ep.actions)
+        for k in ("action_type", "cube", "expert"):
+            out[k].extend(getattr(ep, k))
+        out["state"].extend(range(s, s + T))
+        out["episode"].extend([first_episode + i] * T)
+        out["step"].extend(range(T))
+        for k, v in (("episode_start", s), ("episode_length", T), ("episode_seed", ep.seed), ("spawn", ep.spawn),
+                     ("yaw", ep.yaw), ("attempt", ep.attempt), ("success", ep.success), ("invalid", ep.invalid),
+                     ("truncated", False)):
+            out[k].append(v)
+        s += T + 1
+    return {k: np.asarray(v, dtype=ALL_FIELDS[k][1]).reshape((-1, *ALL_FIELDS[k][0])) for k, v in out.items()}
+
+
+# -- chunked, resumable, parallel collection ---------------------------------------------------------------
+
+CHUNK_SIZE = {"train": 32, "demos": 8}   # attempts per chunk file: the unit of resuming, not of the data
+
+
+@dataclass(frozen=True)
+class _Job:
+    """Everything that determines the attempts of a collection (picklable for worker processes)."""
+
+    kind: str                          # "train" or "demos"
+    task: str
+    seed: int
+    chunk_size: int
+    config: C.PickPlaceConfig
+    policy: NoisyDataPolicy | None     # training only
+    parts: str                         # the folder of chunk files
+
+    def settings(self) -> dict[str, Any]:
+        return {"kind": self.kind, "task": self.task, "seed": self.seed, "chunk_size": self.chunk_size,
+                "config": self.config.describe(), "policy": self.policy.describe() if self.policy else "plan_expert",
+                "format_version": FORMAT_VERSION, "rng": RNG_SCHEME}
+
+
+_ENVS: dict[Any, Any] = {}   # one env per process and settings, reused across chunks
+
+
+def _env(job: _Job):
+    from actionbind.envs.pickplace.env import PickPlaceEnv
+
+    key = (job.task, job.config)
+    if key not in _ENVS:
+        _ENVS[key] = PickPlaceEnv(task=job.task, config=job.config)
+    return _ENVS[key]
+
+
+def _chunk_path(job: _Job, j: int) -> Path:
+    return Path(job.parts) / f"chunk-{j:05d}.h5"
+
+
+def run_chunk(job: _Job, j: int) -> dict[str, Any]:
+    """Play attempts ``j * chunk_size ..`` of ``job`` into their chunk file (or reuse a finished one)."""
+    path = _chunk_path(job, j)
+    if path.exists():
+        try:
+            with open_pickplace(path) as f:
+                if decode_attr(f.attrs["settings"]) == json.loads(json.dumps(job.settings())):
+                    return {**decode_attr(f.attrs["summary"]), "resumed": True}
+        except (ActionbindError, KeyError, OSError):
+            pass  # unreadable or foreign: play it again
+    env = _env(job)
+    t0, steps0 = time.perf_counter(), env.actions_taken
+    kept, dropped = [], Counter()
+    for attempt in range(j * job.chunk_size, (j + 1) * job.chunk_size):
+        if job.kind == "train":
+            r = train_episode(env, job.policy, job.seed, attempt)
+        else:
+            r = demo_episode(env, job.task, job.seed, attempt)
+        if isinstance(r, str):
+            dropped[r] += 1
+        else:
+            kept.append(r)
+    arrays = _arrays(kept)
+    summary = {"chunk": j, "attempts": job.chunk_size, "lengths": [ep.length for ep in kept],
+               "dropped": dict(dropped), "seconds": time.perf_counter() - t0,
+               "actions_taken": env.actions_taken - steps0, "resumed": False}
+    writer = PickPlaceWriter(path, {"kind": job.kind, "task": job.task, "settings": job.settings(),
+                                    "summary": summary})
+    try:
+        writer.append(arrays)
+        writer.close()
+    except BaseException:
+        writer.abort()
+        raise
+    return summary
+
+
+def _chunks(job: _Job, workers: int):
+    """Chunk summaries in index order 0, 1, 2, ... until the consumer stops."""
+    if workers == 1:
+        j = 0
+        while True:
+            yield run_chunk(job, j)
+            j += 1
+        return
+    ctx = mp.get_context("spawn")   # no fork of a parent holding open HDF5 files or a physics client
+    with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+        window = deque(pool.submit(run_chunk, job, c) for c in range(2 * workers))
+        nxt = 2 * workers
+        try:
+            while True:
+                try:
+                    result = window.popleft().result()
+                except Exception as e:
+                    if isinstance(e, ActionbindError):
+                        raise
+                    raise ActionbindError(f"a pick-and-place collection worker failed ({e.__class__.__name__}: {e}); "
+                                          "finished chunks are kept, rerun to resume (with workers > 1 the script "
+                                          "needs an `if __name__ == '__main__':` guard)") from e
+                window.append(pool.submit(run_chunk, job, nxt))
+                nxt += 1
+                yield result
+        finally:
+            for fut in window:
+                fut.cancel()
+
+
+def _head(arrays: dict[str, np.ndarray], episodes: int, last_length: int | None = None) -> dict[str, np.ndarray]:
+    """The first ``episodes`` episodes of a chunk's arrays (local indices), the last one optionally cut to
+    ``last_length`` transitions (then marked ``truncated``)."""
+    lengths = arrays["episode_length"][:episodes].astype(np.int64)
+    if last_length is not None and episodes and last_length < lengths[-1]:
+        lengths[-1] = last_length
+    else:
+        last_length = None
+    n_tr = int(lengths.sum())
+    n_st = int(arrays["episode_start"][episodes - 1]) + int(lengths[-1]) + 1 if episodes else 0
+    out = {k: arrays[k][:n_st] for k in STATE_FIELDS}
+    out.update({k: arrays[k][:n_tr] for k in TRANSITION_FIELDS})
+    out.update({k: arrays[k][:episodes].copy() for k in EPISODE_FIELDS})
+    if last_length is not None:
+        out["episode_length"][-1] = last_length
+        out["truncated"][-1], out["success"][-1], out["invalid"][-1] = 1, 0, 0
+    return out
+
+
+def _first_transitions(arrays: dict[str, np.ndarray], n: int) -> dict[str, np.ndarray]:
+    """The first ``n`` transitions of a chunk's arrays; the last episode kept may be cut."""
+    ends = np.cumsum(arrays["episode_length"].astype(np.int64))
+    if n >= (ends[-1] if len(ends) else 0):
+        return arrays
+    e = int(np.searchsorted(ends, n))                           # the episode holding transition n - 1
+    return _head(arrays, e + 1, n - int(ends[e - 1] if e else 0))
+
+
+def _read_chunk(path: Path) -> dict[str, np.ndarray]:
+    with open_pickplace(path) as f:
+        return {k: f[k][()] for k in ALL_FIELDS}
+
+
+def _collect(job: _Job, out_path: str | os.PathLike, target: int, workers: int, progress: bool,
+             keep_parts: bool, max_attempts: int) -> dict[str, Any]:
+    """Run chunks until ``target`` transitions (train) or episodes (demos) exist, then merge them."""
+    from tqdm import tqdm
+
+    if int(workers) < 1:
+        raise ActionbindError(f"workers must be >= 1, got {workers}")
+    out_path, parts = Path(out_path), Path(job.parts)
+    parts.mkdir(parents=True, exist_ok=True)
+    manifest = parts / "manifest.json"
+    settings = json.loads(json.dumps(job.settings()))
+    if manifest.exists() and json.loads(manifest.read_text()) != settings:
+        raise ActionbindError(f"{parts} holds chunks of a collection with other settings; rerun with the same "
+                              f"settings to resume, or delete the folder ({manifest})")
+    manifest.write_text(json.dumps(settings, indent=1))
+
+    unit = "transition" if job.kind == "train" else "episode"
+    t0 = time.perf_counter()
+    used: list[dict] = []
+    have = 0
+    bar = tqdm(total=target, desc=f"pickplace {job.kind} {job.task}", unit=unit[:5], disable=not progress)
+    chunks = _chunks(job, int(workers))
+    try:
+        for summary in chunks:
+            used.append(summary)
+            got = sum(summary["lengths"]) if job.kind == "train" else len(summary["lengths"])
+            bar.update(min(got, target - have))
+            have += got
+            if have >= target:
+                break
+            if len(used) * job.chunk_size >= max_attempts:
+                raise ActionbindError(f"pick-and-place {job.kind} {job.task}: only {have} of {target} {unit}s after "
+                                      f"{len(used) * job.chunk_size} attempts; finished chunks are kept in {parts}")
+    finally:
+        chunks.close()
+        bar.close()
+    collect_s = time.perf_counter() - t0
+
+    # merge the used chunks in index order, the last one cut to the target
+    writer = PickPlaceWriter(out_path, {"kind": job.kind, "task": job.task, "seed": job.seed,
+                                        "settings": job.settings(), "config": job.config.describe(),
+                                        "policy": job.settings()["policy"], "chunk_size": job.chunk_size,
+                                        "rng": RNG_SCHEME, "spec": "pickplace.md §5, §7"})
+    remaining = target
+    fallback_boxes = visible_boxes = picks = failed = 0
+    try:
+        for summary in used:
+            a = _read_chunk(_chunk_path(job, summary["chunk"]))
+            if job.kind == "train":
+                a = _first_transitions(a, remaining)
+                remaining -= len(a["actions"])
+            else:
+                keep = min(remaining, len(a["episode_start"]))
+                remaining -= keep
+                a = _head(a, keep)
+            st, ep = writer.counts["states"], writer.counts["episodes"]
+            a["state"] = a["state"] + st
+            a["episode"] = a["episode"] + ep
+            a["episode_start"] = a["episode_start"] + st
+            writer.append(a)
+            free = a["held"][:, :, None] == 0                                         # [s, 6, 1]
+            fallback_boxes += int(np.sum(a["fallback"].astype(bool) & free))
+            visible_boxes += int(np.sum(np.broadcast_to(free, a["fallback"].shape)))
+            is_pick = a["action_type"] == 0
+            picks += int(is_pick.sum())
+            failed += int(np.sum(is_pick & (a["cube"] < 0)))
+        n_tr = writer.counts["transitions"]
+        n_ep = writer.counts["episodes"]
+        dropped: Counter = Counter()
+        for s in used:
+            dropped.update(s["dropped"])
+        attempts = sum(s["attempts"] for s in used)
+        fresh = [s for s in used if not s["resumed"]]
+        fresh_actions = sum(s["actions_taken"] for s in fresh)
+        success = writer.f["success"][()]
+        stats = {
+            "attempts": attempts, "episodes": n_ep, "transitions": n_tr, "states": writer.counts["states"],
+            "dropped": dict(sorted(dropped.items())), "success_fraction": float(success.mean()) if n_ep else 0.0,
+            "mean_episode_length": n_tr / max(n_ep, 1), "invalid_episodes": int(writer.f["invalid"][()].sum()),
+            "failed_grasps": failed, "picks": picks, "fallback_boxes": fallback_boxes,
+            "fallback_fraction": fallback_boxes / max(visible_boxes, 1),
+            "chunks": len(used), "resumed_chunks": len(used) - len(fresh), "workers": int(workers),
+            "seconds": collect_s,
+            "seconds_per_action": sum(s["seconds"] for s in fresh) / max(fresh_actions, 1),
+            "transitions_per_s": sum(sum(s["lengths"]) for s in fresh) / collect_s if fresh else 0.0,
+        }
+        if job.kind == "train":
+            stats["expert_fraction"] = float(writer.f["expert"][()].mean()) if n_tr else 0.0
+        else:  # success of the noiseless plan over the attempts that had one (used chunks, all attempts)
+            planned = attempts - dropped.get("no_plan", 0)
+            stats["plan_success_fraction"] = sum(len(s["lengths"]) for s in used) / max(planned, 1)
+        writer.set_attrs(stats=stats, **{k: v for k, v in stats.items() if not isinstance(v, dict)})
+        writer.close()
+    except BaseException:
+        writer.abort()
+        raise
+    if not keep_parts:
+        shutil.rmtree(parts, ignore_errors=True)
+    return {**stats, "path": str(out_path)}
+
+
+def collect_pickplace_train(out_path: str | os.PathLike, transitions: int = 200_000, seed: int = 0,
+                            workers: int = 1, *, policy: NoisyDataPolicy | None = None,
+                            config: C.PickPlaceConfig | None = None, chunk_size: int = CHUNK_SIZE["train"],
+                            progress: bool = True, keep_parts: bool = False) -> dict[str, Any]:
+    """Collect the tower-of-4 training set (spec §7): ``transitions`` noisy-expert transitions.
+
+    Args:
+        out_path: the HDF5 file; chunks go to ``<out_path>.parts/`` until the merge.
+        transitions: exact number of transitions stored (paper: 200,000, about 16k episodes).
+        seed: base seed of the attempt seeds.
+        workers: processes; the file does not depend on it.
+        policy: the data policy, default :class:`NoisyDataPolicy` (70 % expert, 1 cm noise).
+        config: env settings (default the spec's).
+        chunk_size: attempts per chunk file, the unit of resuming (32 attempts take about a minute on one
+            core); the data does not depend on it.
+        progress: show a tqdm bar.
+        keep_parts: keep the chunk files after the merge.
+
+    Returns:
+        The statistics also stored as attributes: ``attempts``, ``episodes``, ``transitions``, ``dropped``
+        (by reason), ``success_fraction`` (episodes reaching the tower), ``mean_episode_length``,
+        ``failed_grasps``, ``fallback_boxes``, ``fallback_fraction``, ``seconds``, ``seconds_per_action``
+        (per worker), ``transitions_per_s`` (this run) and ``path``.
+    """
+    if int(transitions) < 1:
+        raise ActionbindError(f"transitions must be >= 1, got {transitions}")
+    if int(chunk_size) < 1:
+        raise ActionbindError(f"chunk_size must be >= 1, got {chunk_size}")
+    job = _Job("train", TRAIN_TASK, int(seed), int(chunk_size), config or C.PickPlaceConfig(),
+               policy or NoisyDataPolicy(), str(Path(str(out_path) + ".parts")))
+    return _collect(job, out_path, int(transitions), workers, progress, keep_parts,
+                    max_attempts=int(transitions) + 1000)
+
+
+def collect_pickplace_demos(task: str, out_path: str | os.PathLike, episodes: int = 100, seed: int = 1,
+                            workers: int = 1, *, config: C.PickPlaceConfig | None = None,
+                            chunk_size: int = CHUNK_SIZE["demos"], progress: bool = True,
+                            keep_parts: bool = False, max_attempts: int | None = None) -> dict[str, Any]:
+    """Collect ``episodes`` successful noiseless expert demos of ``task`` (spec §7 evaluation data).
+
+    Failed demos and starts without a plan (row tasks blocked both ways) are skipped; their counts are in
+    ``dropped`` and ``plan_success_fraction`` is the expert's success over the attempts with a plan. Seeds come from a stream of their own per task, disjoint from the training stream. Same
+    arguments and return value as :func:`collect_pickplace_train`; ``max_attempts`` (default
+    ``5 * episodes + 50``) stops a collection whose expert keeps failing.
+    """
+    check_task(task)
+    if int(episodes) < 1:
+        raise ActionbindError(f"episodes must be >= 1, got {episodes}")
+    if int(chunk_size) < 1:
+        raise ActionbindError(f"chunk_size must be >= 1, got {chunk_size}")
+    job = _Job("demos", task, int(seed), int(chunk_size), config or C.PickPlaceConfig(), None,
+               str(Path(str(out_path) + ".parts")))
+    return _collect(job, out_path, int(episodes), workers, progress, keep_parts,
+                    max_attempts=int(max_attempts) if max_attempts else 5 * int(episodes) + 50)
