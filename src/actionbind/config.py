@@ -56,6 +56,54 @@ class ModelConfig:
 
 
 @dataclass(frozen=True)
+class FWMConfig:
+    """The factored world model of the pick-and-place benchmark (``shared/spec/pickplace.md`` §8)."""
+
+    binding: Literal["copy", "soft"] = "copy"
+    """copy: the action goes to every slot (the paper's Fig. 1 baseline); soft: soft action attention."""
+    layers: int = 1
+    """L, the number of residual GNN layers with separate weights (the paper sweeps 1-4)."""
+    embed_dim: int = 8
+    """Dz, the size of each object latent (a [D] choice; sweep 4, 8, 16, 32)."""
+    num_slots: int = 6
+    """K, the number of objects (six cubes)."""
+    in_channels: int = 14
+    """Channels of one object's crop (RGB + 4 coordinate channels, two views)."""
+    crop_size: int = 18
+    """Side length of an object crop; the encoder's convs take 18 to 1 px."""
+    action_type_bit: bool = False
+    """Append the pick/place bit to the normalised (x, y) (Da = 3 instead of 2)."""
+    hidden: int = 512
+    """Hidden width of the FC head, the GNN MLPs and the attention MLPs."""
+    edge_dim: int = 512
+    """Output size of the edge MLP."""
+    value_dim: int = 512
+    """Soft attention: size of the value MLP's output, the per-slot action of the node MLP."""
+    edge_actions: bool = False
+    """Feed the raw action to the edge MLP too (FWM's default; off in the paper's binding experiment)."""
+    attention_per_layer: bool = False
+    """Soft attention: recompute alpha from y_{l-1} in every layer instead of once from z per transition."""
+    xavier_init: bool = False
+    """Xavier-uniform conv weights (zero bias) instead of PyTorch's defaults."""
+
+    @property
+    def action_dim(self) -> int:
+        return 3 if self.action_type_bit else 2
+
+    def __post_init__(self):
+        if self.binding not in ("copy", "soft"):
+            raise ActionbindError(f"fwm.binding must be copy or soft, got {self.binding!r}")
+        if self.layers < 1:
+            raise ActionbindError(f"fwm.layers must be >= 1, got {self.layers}")
+        if min(self.embed_dim, self.num_slots, self.in_channels, self.hidden, self.edge_dim, self.value_dim) < 1:
+            raise ActionbindError("fwm sizes (embed_dim, num_slots, in_channels, hidden, edge_dim, value_dim) "
+                                  "must be positive")
+        if self.crop_size != 18:
+            raise ActionbindError(f"fwm.crop_size must be 18 (the encoder's convs take 18 px to 1), "
+                                  f"got {self.crop_size}")
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     train_data: str = "data/shapes-train.h5"
     """HDF5 training dataset written by `actionbind collect`."""
@@ -64,7 +112,11 @@ class TrainConfig:
     eval_dedup: Literal["none", "mask", "rank1"] = "none"
     """Dedup by state id in that evaluation: none (grid worlds, as the paper's code) or mask (Atari)."""
     model: ModelConfig = field(default_factory=ModelConfig)
-    """The world model."""
+    """The world model (model_kind cswm)."""
+    model_kind: Literal["cswm", "fwm"] = "cswm"
+    """cswm: image world model of the grid worlds and Atari (`model`); fwm: factored pick-and-place model (`fwm`)."""
+    fwm: FWMConfig = field(default_factory=FWMConfig)
+    """The factored world model (model_kind fwm; trained on pick-and-place files)."""
     action_encoding: Literal["position", "onehot"] = "position"
     """How raw actions become vectors: position (the paper's 14-dim grid-world vector) or onehot."""
     epochs: int = 100
@@ -105,6 +157,8 @@ class TrainConfig:
             raise ActionbindError(f"hinge_mode must be per_slot or slot_mean, got {self.hinge_mode!r}")
         if self.precision not in ("auto", "fp32", "bf16", "fp16"):
             raise ActionbindError(f"precision must be auto, fp32, bf16 or fp16, got {self.precision!r}")
+        if self.model_kind not in ("cswm", "fwm"):
+            raise ActionbindError(f"model_kind must be cswm or fwm, got {self.model_kind!r}")
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:
@@ -114,11 +168,12 @@ def to_dict(cfg: Any) -> dict[str, Any]:
 def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
     d = dict(d)
     model = ModelConfig(**d.pop("model", {}))
+    fwm = FWMConfig(**d.pop("fwm", {}))
     known = {f.name for f in dataclasses.fields(TrainConfig)}
     unknown = set(d) - known
     if unknown:
         raise ActionbindError(f"unknown config field(s) {sorted(unknown)}")
-    return TrainConfig(model=model, **d)
+    return TrainConfig(model=model, fwm=fwm, **d)
 
 
 def save_json(obj: Any, path) -> None:

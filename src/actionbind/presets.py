@@ -8,7 +8,8 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from actionbind.config import AtariCollectConfig, CollectConfig, ModelConfig, PickPlaceCollectConfig, TrainConfig
+from actionbind.config import (AtariCollectConfig, CollectConfig, FWMConfig, ModelConfig, PickPlaceCollectConfig,
+                               TrainConfig)
 from actionbind.errors import ActionbindError
 
 # -- data -----------------------------------------------------------------------------------------------
@@ -57,6 +58,13 @@ def _atari(game: str, binding: str) -> TrainConfig:
                                          embed_dim=4, action_dim=6))
 
 
+def _pickplace(binding: str, layers: int) -> TrainConfig:
+    """Fig. 1 settings (spec §8): Adam 5e-5, batch 256, 200 epochs, slot-mean hinge, last-epoch weights."""
+    return TrainConfig(train_data="data/pickplace-train.h5", model_kind="fwm",
+                       fwm=FWMConfig(binding=binding, layers=layers), epochs=200, batch_size=256, lr=5e-5,
+                       hinge_mode="slot_mean", select_best=False)
+
+
 TRAIN: dict[str, tuple[str, TrainConfig]] = {
     "shapes-cswm": ("Table 1, Shapes, C-SWM (action copied to every slot, per-slot hinge)",
                     replace(_shapes, model=_model("copy", "small"))),
@@ -81,6 +89,10 @@ TRAIN: dict[str, tuple[str, TrainConfig]] = {
        for g, name in (("pong", "Pong"), ("spaceinvaders", "Space Invaders"))
        for b, binding, label in (("cswm", "copy", "C-SWM"), ("soft", "soft", "Soft attention"),
                                  ("hard", "hard", "Hard attention"))},
+    **{f"pickplace-{b}-l{L}": (f"Fig. 1, pick and place, {label}, {L} GNN layer{'s' if L > 1 else ''}, no edge actions",
+                               _pickplace(binding, L))
+       for b, binding, label in (("fwm", "copy", "FWM baseline"), ("soft", "soft", "soft attention"))
+       for L in (1, 2, 3, 4)},
 }
 
 # Table 1 of the paper (mean over seeds, %): {preset: {horizon: (H@1, MRR)}, "corr": slot correlation}.

@@ -120,15 +120,24 @@ def append_jsonl(path: Path, record: dict[str, Any]) -> None:
         f.flush()
 
 
-def load_model(run_dir: str | os.PathLike, weights: str = "model.safetensors", device: str = "cpu"):
-    """The world model of a run folder with its selected weights, in eval mode."""
+def build_model(cfg: TrainConfig) -> torch.nn.Module:
+    """A fresh world model of ``cfg.model_kind``: WorldModel(cfg.model) or FactoredWorldModel(cfg.fwm)."""
+    if cfg.model_kind == "fwm":
+        from actionbind.models.fwm import FactoredWorldModel
+
+        return FactoredWorldModel(cfg.fwm)
     from actionbind.models.world_model import WorldModel
 
+    return WorldModel(cfg.model)
+
+
+def load_model(run_dir: str | os.PathLike, weights: str = "model.safetensors", device: str = "cpu"):
+    """The world model of a run folder with its selected weights, in eval mode."""
     cfg, _ = load_config(run_dir)
     path = Path(run_dir) / weights
     if not path.exists():
         raise ActionbindError(f"{path} not found: the run has not finished an epoch yet")
-    model = WorldModel(cfg.model)
+    model = build_model(cfg)
     state = load_file(str(path))
     try:
         missing, unexpected = model.load_state_dict(state, strict=False)

@@ -22,9 +22,9 @@ from tqdm import tqdm
 from actionbind.config import TrainConfig, to_dict
 from actionbind.data.datasets import TransitionSet
 from actionbind.data.hdf5 import load_episodes
+from actionbind.data.pickplace_sets import PickPlaceTransitions
 from actionbind.errors import ActionbindError
 from actionbind.models.loss import contrastive_loss
-from actionbind.models.world_model import WorldModel
 from actionbind.precision import autocast, resolve_device, resolve_precision
 from actionbind import runs
 
@@ -39,6 +39,14 @@ def check_data_fits(cfg: TrainConfig, channels: int, action_dim: int, image_size
                               f"model.action_dim is {m.action_dim}")
     if image_size != m.image_size:
         raise ActionbindError(f"{source}: frames are {image_size} px but model.image_size is {m.image_size}")
+
+
+def check_pickplace_fits(cfg: TrainConfig, channels: int, num_slots: int, source: str) -> None:
+    f = cfg.fwm
+    if channels != f.in_channels:
+        raise ActionbindError(f"{source}: object crops have {channels} channels but fwm.in_channels is {f.in_channels}")
+    if num_slots != f.num_slots:
+        raise ActionbindError(f"{source}: states hold {num_slots} objects but fwm.num_slots is {f.num_slots}")
 
 
 def seed_everything(seed: int) -> None:
@@ -68,15 +76,20 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
     precision = resolve_precision(cfg.precision, device)
 
     # -- data ----------------------------------------------------------------------------------------
-    episodes = load_episodes(cfg.train_data, cfg.max_train_episodes or None)
-    data = TransitionSet(episodes, cfg.action_encoding, device)
-    check_data_fits(cfg, data.channels, data.action_dim, episodes.frames.shape[-2], cfg.train_data)
+    if cfg.model_kind == "fwm":
+        data = PickPlaceTransitions.from_file(cfg.train_data, device, cfg.fwm.action_type_bit,
+                                              cfg.max_train_episodes or None)
+        check_pickplace_fits(cfg, data.channels, data.num_slots, cfg.train_data)
+    else:
+        episodes = load_episodes(cfg.train_data, cfg.max_train_episodes or None)
+        data = TransitionSet(episodes, cfg.action_encoding, device)
+        check_data_fits(cfg, data.channels, data.action_dim, episodes.frames.shape[-2], cfg.train_data)
+        del episodes
     N = len(data)
-    del episodes
 
     # -- model, optimiser, RNG -----------------------------------------------------------------------
     seed_everything(cfg.seed)
-    model = WorldModel(cfg.model).to(device)
+    model = runs.build_model(cfg).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), eps=1e-8, fused=True)
     scaler = torch.amp.GradScaler("cuda", enabled=precision == "fp16")
     shuffle = torch.Generator().manual_seed(cfg.seed)

@@ -1,0 +1,145 @@
+"""Factored world model (FWM; Biza et al., 2022b, §III and App. C) with optional soft action attention
+(Biza et al., 2022, §3), for the pick-and-place benchmark (``shared/spec/pickplace.md`` §8).
+
+The state is already factored: one 14 x 18 x 18 crop per object (slot k = cube k). Per object:
+
+* encoder E: three 5x5 stride-2 convs (18 -> 8 -> 3 -> 1 px), global average pool, three FC layers -> z_k (Dz);
+* transition: a residual stack of L GNN layers with separate weights (FWM Eq. 2, read as ``z' = y_L``)::
+
+      y_0 = z,   y_l = y_{l-1} + GNN_l(y_{l-1}, a),   z' = y_L
+      GNN_l:  agg_i = sum_{j != i} h_e([y_i, y_j] (+ a))      # receiver first, as actionbind.models.gnn
+              out_i = h_n([y_i, a_i, agg_i])
+
+  with one-hidden-layer MLPs (Linear -> LayerNorm -> ReLU -> Linear).
+* action routing ``a_i``: ``copy`` gives every slot the normalised (x, y); ``soft`` gives slot k
+  ``alpha_k * value(a)`` from the same :class:`~actionbind.models.attention.ActionAttention` module as the
+  grid worlds. alpha is computed once per transition from the input state z and reused in every layer
+  (``attention_per_layer`` recomputes it from y_{l-1}); a rollout recomputes it at every step.
+
+The loss is C-SWM's slot-mean hinge (FWM Eq. 5): :func:`actionbind.models.loss.contrastive_loss` with
+``mode="slot_mean"`` works on this model as it is, through :meth:`FactoredWorldModel.encode` and
+:meth:`FactoredWorldModel.positive_energy`.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from actionbind.config import FWMConfig
+from actionbind.models.attention import ActionAttention
+from actionbind.models.encoders import init_conv_xavier
+
+
+def mlp1(inp: int, hidden: int, out: int) -> nn.Sequential:
+    """FWM's one-hidden-layer MLP: Linear -> LayerNorm -> ReLU -> Linear."""
+    return nn.Sequential(nn.Linear(inp, hidden), nn.LayerNorm(hidden), nn.ReLU(), nn.Linear(hidden, out))
+
+
+class ObjectEncoder(nn.Module):
+    """Per-object CNN + FC head: crops [B, K, C, 18, 18] -> latents [B, K, Dz] (spec §8)."""
+
+    def __init__(self, in_channels: int, embed_dim: int, hidden: int = 512):
+        super().__init__()
+        self.cnn = nn.Sequential(
+            nn.Conv2d(in_channels, 32, 5, stride=2, padding=1), nn.BatchNorm2d(32), nn.ReLU(),   # 18 -> 8
+            nn.Conv2d(32, 64, 5, stride=2, padding=1), nn.BatchNorm2d(64), nn.ReLU(),            # 8 -> 3
+            nn.Conv2d(64, 64, 5, stride=2, padding=1))                                           # 3 -> 1
+        self.head = nn.Sequential(nn.Linear(64, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.LayerNorm(hidden),
+                                  nn.ReLU(), nn.Linear(hidden, embed_dim))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        B, K = x.shape[:2]
+        h = self.cnn(x.flatten(0, 1))                           # [B*K, 64, 1, 1]
+        h = h.mean((-2, -1))                                    # [B*K, 64] global average pool
+        return self.head(h).view(B, K, -1)                      # [B, K, Dz]
+
+
+class GNNLayer(nn.Module):
+    """One message-passing round on the complete graph without self-edges; returns the update [B, K, Dz]."""
+
+    def __init__(self, embed_dim: int, node_action_dim: int, edge_action_dim: int, num_slots: int,
+                 hidden: int = 512, edge_dim: int = 512):
+        super().__init__()
+        self.K = num_slots
+        self.edge = mlp1(2 * embed_dim + edge_action_dim, hidden, edge_dim) if num_slots > 1 else None
+        self.node = mlp1(embed_dim + node_action_dim + (edge_dim if num_slots > 1 else 0), hidden, embed_dim)
+        pairs = [(i, j) for i in range(num_slots) for j in range(num_slots) if i != j]   # receiver-major
+        self.register_buffer("recv", torch.tensor([p[0] for p in pairs], dtype=torch.long), persistent=False)
+        self.register_buffer("send", torch.tensor([p[1] for p in pairs], dtype=torch.long), persistent=False)
+
+    def forward(self, y: torch.Tensor, node_action: torch.Tensor, edge_action: torch.Tensor | None = None
+                ) -> torch.Tensor:
+        """y [B, K, Dz], node_action [B, K, An], edge_action [B, Ae] or None -> GNN_l(y, a) [B, K, Dz]."""
+        parts = [y, node_action]
+        if self.edge is not None:
+            e_in = torch.cat([y[:, self.recv], y[:, self.send]], -1)          # [B, K(K-1), 2Dz]
+            if edge_action is not None:
+                e_in = torch.cat([e_in, edge_action[:, None].expand(-1, e_in.shape[1], -1)], -1)
+            msg = self.edge(e_in)                                             # [B, K(K-1), E]
+            parts.append(msg.unflatten(1, (self.K, self.K - 1)).sum(2))       # [B, K, E] sum over senders
+        return self.node(torch.cat(parts, -1))                                # [B, K, Dz]
+
+
+class FactoredWorldModel(nn.Module):
+    """Encoder + residual GNN stack (+ soft attention); the interface of :class:`WorldModel` for training."""
+
+    def __init__(self, cfg: FWMConfig):
+        super().__init__()
+        self.cfg = cfg
+        Dz, Da, K = cfg.embed_dim, cfg.action_dim, cfg.num_slots
+        self.encoder = ObjectEncoder(cfg.in_channels, Dz, cfg.hidden)
+        self.attention = ActionAttention(Dz, Da, cfg.hidden, value_dim=cfg.value_dim) if cfg.binding == "soft" else None
+        node_action = cfg.value_dim if cfg.binding == "soft" else Da
+        self.layers = nn.ModuleList(
+            GNNLayer(Dz, node_action, Da if cfg.edge_actions else 0, K, cfg.hidden, cfg.edge_dim)
+            for _ in range(cfg.layers))
+        if cfg.xavier_init:
+            init_conv_xavier(self)
+
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        """Factored states float [B, K, 14, 18, 18] -> latents [B, K, Dz]."""
+        return self.encoder(obs)
+
+    def attention_weights(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """alpha [B, K] (fp32, rows sum to one) of the action over the objects; soft binding only."""
+        if self.attention is None:
+            raise ValueError("binding 'copy' has no attention")
+        return self.attention.weights(z, action)
+
+    def route(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The node nets' per-slot action rows [B, K, An] for state z [B, K, Dz] and action [B, Da]."""
+        B, K = z.shape[:2]
+        if self.attention is None:
+            return action[:, None].expand(B, K, action.shape[-1])             # [B, K, Da]
+        alpha = self.attention_weights(z, action)                             # [B, K]
+        value = self.attention.value(action)                                  # [B, V]
+        return alpha[:, :, None].to(value.dtype) * value[:, None]             # [B, K, V]
+
+    def step(self, z: torch.Tensor, action: torch.Tensor, reference: bool = False) -> torch.Tensor:
+        """One predicted transition: z [B, K, Dz], action [B, Da] -> z' = y_L [B, K, Dz]."""
+        edge_action = action if self.cfg.edge_actions else None
+        a = self.route(z, action)                                             # [B, K, An], once from z
+        y = z
+        for i, layer in enumerate(self.layers):
+            if i and self.cfg.attention_per_layer and self.attention is not None:
+                a = self.route(y, action)                                     # alpha from y_{l-1}
+            y = y + layer(y, a, edge_action)                                  # [B, K, Dz]
+        return y
+
+    def rollout(self, z: torch.Tensor, actions: torch.Tensor, every: bool = False) -> torch.Tensor:
+        """Apply actions [B, T, Da] step by step (alpha recomputed from each predicted state).
+
+        Returns the final latents [B, K, Dz], or with ``every`` all of them [B, T + 1, K, Dz] (index 0 = z).
+        """
+        out = [z]
+        for t in range(actions.shape[1]):
+            z = self.step(z, actions[:, t])
+            out.append(z)
+        return torch.stack(out, 1) if every else z
+
+    def positive_energy(self, z: torch.Tensor, action: torch.Tensor, z_next: torch.Tensor, norm: float,
+                        reference: bool = False) -> torch.Tensor:
+        """H_pos [B] = norm * mean_k ||z'_k - z_next_k||^2 (``reference`` is accepted for interface parity)."""
+        pred = self.step(z, action)                                           # [B, K, Dz]
+        return norm * (pred.float() - z_next.float()).pow(2).sum(-1).mean(-1)
