@@ -4,7 +4,8 @@
     actionbind collect PRESET [--field v]   write a dataset (HDF5)
     actionbind train PRESET [--field v]     train a world model into a run folder
     actionbind train --resume RUN           continue an interrupted run
-    actionbind eval RUN [--data PATH ...]   Hits@k / MRR at 1, 5, 10 steps and slot correlation
+    actionbind eval RUN [--data PATH ...]   Hits@k / MRR at 1, 5, 10 steps and slot correlation; for a
+                                            pick-and-place run: position probe, action ranking, attention
     actionbind bench [--field v]            throughput, FLOP/s, speed-ups over the reference paths
     actionbind demo                         the quick Shapes reproduction (collect, train, eval, table)
 
@@ -103,7 +104,12 @@ def cmd_train(args: list[str]) -> int:
     from actionbind.runs import load_config
 
     cfg, preset = load_config(run_dir)
-    if cfg.eval_data and Path(cfg.eval_data).exists():
+    if cfg.eval_data and Path(cfg.eval_data).exists() and cfg.model_kind == "fwm":
+        from actionbind.evaluate_fwm import evaluate_fwm
+
+        result = evaluate_fwm(run_dir, (cfg.eval_data,), device=cfg.device)
+        print(format_fwm(Path(run_dir).name, result))
+    elif cfg.eval_data and Path(cfg.eval_data).exists():
         from actionbind.evaluate import evaluate
 
         result = evaluate(run_dir, cfg.eval_data, dedup=cfg.eval_dedup, device=cfg.device)
@@ -119,6 +125,8 @@ def cmd_eval(args: list[str]) -> int:
     run = ""
     if args and not args[0].startswith("-"):
         run, args = args[0], args[1:]
+        if load_config(run)[0].model_kind == "fwm":
+            return cmd_eval_fwm(run, args)
     cfg = _tyro(EvalConfig, EvalConfig(run=run), args, "actionbind eval")
     if not cfg.run:
         raise ActionbindError("usage: actionbind eval RUN_DIR [--data EVAL.h5]")
@@ -131,6 +139,40 @@ def cmd_eval(args: list[str]) -> int:
                       precision=cfg.precision, embeddings=cfg.embeddings or None, weights=cfg.weights)
     print(json.dumps(result, indent=2))
     _print_eval(Path(cfg.run).name, result, preset)
+    return 0
+
+
+def format_fwm(name: str, result: dict) -> str:
+    """Per task: position RMSE (cm; headline, encoded states) and Hits@1 / MRR (%) per eps."""
+    lines = [f"{name}: task  RMSE cm (rollout t=0..T)  RMSE cm (encoded)  ranking"]
+    rows = dict(result["tasks"])
+    if "zero_shot" in result:
+        rows["zero-shot (pooled)"] = result["zero_shot"]
+    for task, r in rows.items():
+        p = r["position"]
+        rk = "  ".join(f"{k}: H@1 {100 * v['hits@1']:.1f} MRR {100 * v['mrr']:.1f}"
+                       for k, v in r.get("ranking", {}).items() if "hits@1" in v)
+        lines.append(f"  {task:20s} {p['rmse']:8.2f} {p['rmse_encoded']:8.2f}  {rk}")
+    return "\n".join(lines)
+
+
+def cmd_eval_fwm(run: str, args: list[str]) -> int:
+    from actionbind.config import FWMEvalConfig
+    from actionbind.evaluate_fwm import evaluate_fwm
+    from actionbind.runs import load_config
+
+    cfg = _tyro(FWMEvalConfig, FWMEvalConfig(run=run), args, "actionbind eval (factored run)")
+    train_cfg, _ = load_config(cfg.run)
+    data = cfg.data or ((train_cfg.eval_data,) if train_cfg.eval_data else ())
+    if not data:
+        raise ActionbindError(f"no demo files: pass --data DEMOS.h5 [...] (the run {cfg.run} names none)")
+    result = evaluate_fwm(cfg.run, data, probe_data=cfg.probe_data, probe_states=cfg.probe_states,
+                          probe_epochs=cfg.probe_epochs, probe_lr=cfg.probe_lr, probe_batch=cfg.probe_batch,
+                          probe_hidden=cfg.probe_hidden, ranking=cfg.ranking, eps_cm=cfg.eps_cm, copies=cfg.copies,
+                          max_tries=cfg.max_tries, simulate=cfg.simulate, attention_demos=cfg.attention_demos,
+                          seed=cfg.seed, weights=cfg.weights, batch=cfg.batch, device=cfg.device)
+    print(json.dumps(result, indent=2))
+    print(format_fwm(Path(cfg.run).name, result))
     return 0
 
 

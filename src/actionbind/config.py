@@ -268,3 +268,51 @@ class PickPlaceCollectConfig:
     """Output HDF5 file; finished chunks live in <out>.parts/ until the merge, so a rerun resumes."""
     workers: int = 1
     """Worker processes, each with its own PyBullet client (results do not depend on it)."""
+
+
+@dataclass(frozen=True)
+class FWMEvalConfig:
+    """`actionbind eval RUN` for a factored (pick-and-place) run: position probe, action ranking, attention."""
+
+    run: str = ""
+    """Run folder of a model_kind fwm run."""
+    data: tuple[str, ...] = ()
+    """Demo files (one task each, `actionbind collect pickplace-demos-*`); default the run's eval_data."""
+    probe_data: str = ""
+    """Pick-and-place file whose states train the probe (default: the run's train_data)."""
+    probe_states: int = 0
+    """Train the probe on at most this many states, the first ones (0: all)."""
+    probe_epochs: int = 5
+    """Probe epochs (FWM: 5)."""
+    probe_lr: float = 1e-3
+    """Probe Adam learning rate."""
+    probe_batch: int = 256
+    """Probe mini-batch size (objects are batched as states x slots)."""
+    probe_hidden: int = 256
+    """Hidden width of the probe MLP Dz -> h -> h -> 3."""
+    ranking: bool = True
+    """Run the action-sequence ranking."""
+    eps_cm: tuple[float, ...] = (3.0,)
+    """Perturbation radii in cm (the spec's default 3; FWM Fig. 6 sweeps 2-6)."""
+    copies: int = 10
+    """Perturbed copies (negatives) per demo."""
+    max_tries: int = 50
+    """Resamples allowed per copy whose replay still reaches the goal; a demo hitting the cap is dropped."""
+    simulate: bool = True
+    """Replay perturbed copies in the simulator (PyBullet) and resample those that reach the goal."""
+    attention_demos: int = 3
+    """Soft attention: demos per file plotted to attention-<task>.png (weights of all demos go to the .npz)."""
+    seed: int = 0
+    """Seed of the probe and of the perturbations."""
+    weights: str = "model.safetensors"
+    """Weights file in the run folder."""
+    batch: int = 1024
+    """States per encoder batch."""
+    device: str = "auto"
+    """auto, cpu or cuda."""
+
+    def __post_init__(self):
+        if self.copies < 1 or self.max_tries < 1 or self.probe_epochs < 0 or self.probe_batch < 1:
+            raise ActionbindError("copies, max_tries and probe_batch must be >= 1 and probe_epochs >= 0")
+        if any(e <= 0 for e in self.eps_cm):
+            raise ActionbindError(f"eps_cm must be positive, got {self.eps_cm}")

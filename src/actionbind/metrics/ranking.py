@@ -101,3 +101,19 @@ def duplicate_pairs(ids: np.ndarray) -> int:
     """Number of unordered pairs i < j of targets that share a state id."""
     _, counts = np.unique(state_index(ids), return_counts=True)
     return int((counts * (counts - 1) // 2).sum())
+
+
+def candidate_ranks(target: np.ndarray | torch.Tensor, candidates: np.ndarray | torch.Tensor,
+                    ties: Literal["optimistic", "pessimistic"] = "optimistic") -> np.ndarray:
+    """0-based rank of candidate 0 (the positive) among each row's own candidates. Returns int64 [N].
+
+    ``target`` [N, ...] and ``candidates`` [N, M, ...] (M = 1 + negatives); distances are squared L2 over all
+    trailing values. Optimistic ties count for the positive (the action-sequence ranking of FWM §IV-A).
+    """
+    tgt = torch.as_tensor(np.asarray(target), dtype=torch.float32).flatten(1)         # [N, C]
+    cand = torch.as_tensor(np.asarray(candidates), dtype=torch.float32).flatten(2)    # [N, M, C]
+    if cand.shape[0] != tgt.shape[0] or cand.shape[2] != tgt.shape[1]:
+        raise ValueError(f"target {tuple(tgt.shape)} does not fit candidates {tuple(cand.shape)}")
+    d = (cand - tgt[:, None]).pow(2).sum(-1)                                          # [N, M]
+    closer = d[:, 1:] < d[:, :1] if ties == "optimistic" else d[:, 1:] <= d[:, :1]
+    return closer.sum(1).numpy().astype(np.int64)
