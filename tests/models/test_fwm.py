@@ -1,0 +1,137 @@
+"""Factored world model (spec pickplace.md §8): shapes, residual stack, attention, loss, batch inputs."""
+
+import numpy as np
+import pytest
+import torch
+
+from actionbind.config import FWMConfig, TrainConfig, to_dict, train_config_from_dict
+from actionbind.data.pickplace_sets import factored_batch
+from actionbind.envs.pickplace.observe import coord_table, factored_state
+from actionbind.errors import ActionbindError
+from actionbind.models.fwm import FactoredWorldModel
+from actionbind.models.loss import contrastive_loss, energy_norm
+
+
+def make(binding="copy", layers=1, **kw):
+    torch.manual_seed(0)
+    return FactoredWorldModel(FWMConfig(binding=binding, layers=layers, hidden=32, edge_dim=16, value_dim=24, **kw))
+
+
+def inputs(B=5, seed=0, Da=2):
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(B, 6, 14, 18, 18, generator=g), torch.rand(B, Da, generator=g) * 2 - 1
+
+
+@pytest.mark.parametrize("binding", ["copy", "soft"])
+@pytest.mark.parametrize("layers", [1, 2, 3, 4])
+def test_shapes(binding, layers):
+    m = make(binding, layers).eval()
+    obs, a = inputs()
+    z = m.encode(obs)
+    assert z.shape == (5, 6, 8)
+    assert m.step(z, a).shape == (5, 6, 8)
+    zs = m.rollout(z, a[:, None].expand(5, 3, 2), every=True)
+    assert zs.shape == (5, 4, 6, 8) and torch.equal(zs[:, 0], z)
+    assert len(m.layers) == layers
+
+
+def test_edge_actions_and_type_bit_shapes():
+    m = make("soft", 2, edge_actions=True, action_type_bit=True).eval()
+    obs, a = inputs(Da=3)
+    assert m.step(m.encode(obs), a).shape == (5, 6, 8)
+    assert m.layers[0].edge[0].in_features == 2 * 8 + 3
+
+
+@pytest.mark.parametrize("binding", ["copy", "soft"])
+def test_residual_stack_composes(binding):
+    m = make(binding, 3).eval()
+    obs, a = inputs()
+    z = m.encode(obs)
+    rows = m.route(z, a)                                  # alpha once from z, the same rows in every layer
+    y = z
+    for layer in m.layers:
+        y = y + layer(y, rows)
+    torch.testing.assert_close(m.step(z, a), y)
+
+
+def test_zero_gnn_output_is_identity():
+    m = make("soft", 4).eval()
+    with torch.no_grad():
+        for layer in m.layers:
+            layer.node[-1].weight.zero_()
+            layer.node[-1].bias.zero_()
+    obs, a = inputs()
+    z = m.encode(obs)
+    assert torch.equal(m.step(z, a), z)
+
+
+@pytest.mark.parametrize("per_layer,calls", [(False, 1), (True, 3)])
+def test_attention_once_per_transition(per_layer, calls, monkeypatch):
+    m = make("soft", 3, attention_per_layer=per_layer).eval()
+    obs, a = inputs()
+    z = m.encode(obs)
+    n = {"calls": 0}
+    orig = m.attention.weights
+
+    def counting(*args):
+        n["calls"] += 1
+        return orig(*args)
+    monkeypatch.setattr(m.attention, "weights", counting)
+    m.step(z, a)
+    assert n["calls"] == calls
+    m.rollout(z, a[:, None].expand(5, 2, 2))
+    assert n["calls"] == 3 * calls                        # recomputed at every rollout step
+
+
+def test_attention_sums_to_one():
+    m = make("soft", 1).eval()
+    obs, a = inputs(B=7)
+    alpha = m.attention_weights(m.encode(obs), a)
+    assert alpha.shape == (7, 6) and (alpha >= 0).all()
+    torch.testing.assert_close(alpha.sum(-1), torch.ones(7))
+    with pytest.raises(ValueError):
+        make("copy").attention_weights(m.encode(obs), a)
+
+
+def test_slot_mean_loss_matches_eq5():
+    m = make("soft", 2).train()
+    obs, a = inputs(B=6)
+    nxt, _ = inputs(B=6, seed=1)
+    perm = torch.tensor([3, 4, 5, 0, 1, 2])
+    loss, parts = contrastive_loss(m, obs, a, nxt, perm, sigma=0.5, hinge=1.0, mode="slot_mean")
+    torch.manual_seed(0)
+    z, zn = m.encode(obs), m.encode(nxt)
+    norm = energy_norm(0.5)
+    pos = (norm * (m.step(z, a) - zn).pow(2).sum(-1).mean(-1)).mean()
+    neg = torch.relu(1.0 - norm * (z - z[perm]).pow(2).sum(-1).mean(-1)).mean()
+    torch.testing.assert_close(loss, pos + neg)
+    loss.backward()
+    assert all(p.grad is not None for p in m.layers.parameters())
+
+
+def test_factored_batch_matches_numpy():
+    rng = np.random.default_rng(0)
+    B = 4
+    crops = rng.integers(0, 256, (B, 6, 2, 3, 18, 18), dtype=np.uint8)
+    r0 = rng.integers(0, 70, (B, 6, 2)); c0 = rng.integers(0, 70, (B, 6, 2))
+    boxes = np.stack([r0, c0, r0 + rng.integers(18, 21, r0.shape), c0 + rng.integers(18, 21, c0.shape)], -1)
+    boxes[0, 0, 1] = (5, 5, 5, 5)                         # an empty box gives zero coordinates
+    held = np.zeros((B, 6), np.uint8); held[1, 2] = 1
+    boxes[1, 2] = (0, 0, 90, 90)
+    ref = factored_state(crops, boxes.astype(np.int16), held)
+    out = factored_batch(torch.from_numpy(crops), torch.from_numpy(boxes), torch.from_numpy(held.astype(bool)),
+                         torch.from_numpy(np.array(coord_table())))
+    np.testing.assert_allclose(out.numpy(), ref, atol=1e-6)
+
+
+def test_config_roundtrip_and_validation():
+    cfg = TrainConfig(model_kind="fwm", fwm=FWMConfig(binding="soft", layers=3))
+    assert train_config_from_dict(to_dict(cfg)) == cfg
+    assert train_config_from_dict({k: v for k, v in to_dict(TrainConfig()).items() if k not in ("fwm", "model_kind")}
+                                  ) == TrainConfig()      # config.json of older runs still loads
+    with pytest.raises(ActionbindError, match="fwm.layers"):
+        FWMConfig(layers=0)
+    with pytest.raises(ActionbindError, match="fwm.binding"):
+        FWMConfig(binding="hard")
+    with pytest.raises(ActionbindError, match="model_kind"):
+        TrainConfig(model_kind="x")

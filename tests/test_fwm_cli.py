@@ -1,0 +1,62 @@
+"""End to end on tiny pick-and-place data: `actionbind train pickplace-*` and `actionbind eval` (spec §8-9)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from test_cli import run
+
+pytest.importorskip("pybullet")
+
+
+@pytest.fixture(scope="module")
+def pp_dir(tmp_path_factory):
+    """40 training transitions and 2 three-towers demos (6 actions each)."""
+    from actionbind.data.pickplace import collect_pickplace_demos, collect_pickplace_train
+
+    d = tmp_path_factory.mktemp("fwm")
+    collect_pickplace_train(d / "data/train.h5", transitions=40, seed=3, chunk_size=1, progress=False)
+    collect_pickplace_demos("three-towers", d / "data/demos.h5", episodes=2, seed=5, chunk_size=1, progress=False)
+    return d
+
+
+def test_train_resume_eval_soft(pp_dir):
+    d = pp_dir
+    p = run("train", "pickplace-soft-l2", "--train-data", "data/train.h5", "--epochs", "1", "--batch-size", "16",
+            "--run-name", "soft", "--device", "cpu", cwd=d)
+    assert "run folder: runs/soft" in p.stdout
+    cfg = json.loads((d / "runs/soft/config.json").read_text())
+    assert cfg["model_kind"] == "fwm" and cfg["fwm"]["layers"] == 2 and cfg["lr"] == 5e-5
+    run("train", "--resume", "runs/soft", cwd=d)                       # finished: resumes to a no-op
+    p = run("eval", "runs/soft", "--data", "data/demos.h5", "--copies", "2", "--eps-cm", "2", "3",
+            "--attention-demos", "2", "--device", "cpu", cwd=d)
+    assert "three-towers" in p.stdout and "zero-shot (pooled)" in p.stdout
+    res = json.loads((d / "runs/soft/eval.json").read_text())
+    task = res["tasks"]["three-towers"]
+    pos = task["position"]
+    assert pos["states"] == 14 and len(pos["rmse_by_step"]) == 7 and np.isfinite(pos["rmse"])
+    assert pos["rmse_euclidean"] >= pos["rmse"]
+    rk = task["ranking"]["3cm"]
+    assert rk["simulated"] and rk["demos"] + rk["dropped"] == 2 and 0 <= rk["hits@1"] <= 1
+    att = json.loads((d / "runs/soft/attention-three-towers.json").read_text())
+    assert att["demos"] == 2 and 0 <= att["encoded_pick_weight_on_cube"] <= 1
+    z = np.load(d / "runs/soft/attention-three-towers.npz")
+    assert z["alpha_encoded"].shape == (2, 6, 6)
+    np.testing.assert_allclose(z["alpha_encoded"].sum(-1), 1, rtol=1e-5)
+    assert (d / "runs/soft/attention-three-towers.png").stat().st_size > 1000
+    assert (d / "runs/soft/probe.safetensors").exists()
+
+
+def test_train_eval_baseline_without_simulator(pp_dir):
+    d = pp_dir
+    run("train", "pickplace-fwm-l1", "--train-data", "data/train.h5", "--epochs", "1", "--batch-size", "32",
+        "--run-name", "fwm", "--device", "cpu", cwd=d)
+    run("eval", "runs/fwm", "--data", "data/demos.h5", "--copies", "3", "--no-simulate", "--probe-epochs", "1",
+        "--device", "cpu", cwd=d)
+    res = json.loads((d / "runs/fwm/eval.json").read_text())
+    task = res["tasks"]["three-towers"]
+    assert not task["ranking"]["3cm"]["simulated"] and task["ranking"]["3cm"]["demos"] == 2
+    assert "attention" not in task and not (d / "runs/fwm/attention-three-towers.png").exists()
+    p = run("eval", "runs/fwm", "--data", "data/train.h5", "--no-ranking", "--copies", "0", cwd=d, ok=False)
+    assert p.returncode == 1 and "copies" in p.stderr
