@@ -11,6 +11,8 @@
         last.safetensors     weights at the end of the last finished epoch
         trainer_state.pt     optimiser state, RNG states, epoch, best score (for --resume)
         eval.json            results of `actionbind eval` / the end-of-training evaluation
+        probe.safetensors    pick and place: the position probe of the last evaluation
+        attention-<task>.*   pick and place, soft attention: weights along the demos (npz, json, png)
 
 Every file is written to a temporary name and renamed, so a killed run never leaves a torn file.
 """

@@ -5,6 +5,10 @@ permutation of the batch for the negatives, Adam. The epoch score is ``sum(batch
 paper's code; after every epoch that beats the best score the weights are kept, and the best weights are the
 run's final model. Every epoch ends with a checkpoint, so ``--resume`` continues an interrupted run from the
 last finished epoch with identical RNG streams.
+
+``cfg.model_kind`` picks the data and the model: ``cswm`` (grid worlds, Atari: :class:`TransitionSet`,
+:class:`WorldModel`) or ``fwm`` (pick and place: :class:`PickPlaceTransitions`, :class:`FactoredWorldModel`);
+the loop and the loss are the same.
 """
 
 from __future__ import annotations

@@ -98,8 +98,8 @@ class FactoredWorldModel(nn.Module):
             init_conv_xavier(self)
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
-        """Factored states float [B, K, 14, 18, 18] -> latents [B, K, Dz]."""
-        return self.encoder(obs)
+        """Factored states float [B, K, 14, 18, 18] -> latents [B, K, Dz] fp32 (also under autocast)."""
+        return self.encoder(obs).float()
 
     def attention_weights(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """alpha [B, K] (fp32, rows sum to one) of the action over the objects; soft binding only."""
@@ -124,7 +124,7 @@ class FactoredWorldModel(nn.Module):
         for i, layer in enumerate(self.layers):
             if i and self.cfg.attention_per_layer and self.attention is not None:
                 a = self.route(y, action)                                     # alpha from y_{l-1}
-            y = y + layer(y, a, edge_action)                                  # [B, K, Dz]
+            y = y + layer(y, a, edge_action).float()                          # [B, K, Dz] fp32 residual
         return y
 
     def rollout(self, z: torch.Tensor, actions: torch.Tensor, every: bool = False) -> torch.Tensor:

@@ -2,14 +2,19 @@
 
 ``L = mean_b H_pos[b] + L_neg``; the negative of sample b is another sample's *current* slots ``z[perm[b]]``,
 compared with ``z[b]`` (``shared/spec/cswm.md`` §7). ``per_slot`` (default, Table 1) hinges every slot's
-distance; ``slot_mean`` hinges the slot-mean distance as C-SWM does.
+distance; ``slot_mean`` hinges the slot-mean distance as C-SWM does (and FWM Eq. 5, the factored model's loss).
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 
 from actionbind.models.world_model import WorldModel
+
+if TYPE_CHECKING:
+    from actionbind.models.fwm import FactoredWorldModel
 
 
 def energy_norm(sigma: float) -> float:
@@ -25,7 +30,7 @@ def negative_hinge(z: torch.Tensor, z_neg: torch.Tensor, norm: float, hinge: flo
     raise ValueError(f"unknown hinge mode {mode!r}")
 
 
-def contrastive_loss(model: WorldModel, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor,
+def contrastive_loss(model: WorldModel | FactoredWorldModel, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor,
                      perm: torch.Tensor, *, sigma: float = 0.5, hinge: float = 1.0, mode: str = "per_slot",
                      reference: bool = False) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Loss and its parts for one batch; o_t and o_t+1 are encoded in two passes (BatchNorm statistics)."""
