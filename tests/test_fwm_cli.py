@@ -60,3 +60,19 @@ def test_train_eval_baseline_without_simulator(pp_dir):
     assert "attention" not in task and not (d / "runs/fwm/attention-three-towers.png").exists()
     p = run("eval", "runs/fwm", "--data", "data/train.h5", "--no-ranking", "--copies", "0", cwd=d, ok=False)
     assert p.returncode == 1 and "copies" in p.stderr
+
+
+def test_simulator_replay_of_demo_reaches_goal(pp_dir):
+    from actionbind.data.pickplace import load_pickplace
+    from actionbind.envs.pickplace.env import PickPlaceEnv
+    from actionbind.evaluate_fwm import demo_arrays, simulator_goal_check
+
+    d = load_pickplace(pp_dir / "data/demos.h5")
+    env = PickPlaceEnv(task="three-towers")
+    try:
+        reaches = simulator_goal_check(env, int(d["episode_seed"][0]))
+        acts = demo_arrays(d, 0)["actions"]
+        assert reaches(acts)                                           # the demo itself replays to the goal
+        assert not reaches(np.full_like(acts, [0.36, 0.14]))          # picking thin air everywhere does not
+    finally:
+        env.close()
