@@ -76,3 +76,21 @@ def test_simulator_replay_of_demo_reaches_goal(pp_dir):
         assert not reaches(np.full_like(acts, [0.36, 0.14]))          # picking thin air everywhere does not
     finally:
         env.close()
+
+
+def test_simulated_negatives_are_cached(pp_dir, tmp_path, monkeypatch):
+    import actionbind.evaluate_fwm as ev
+    from actionbind.data.pickplace import load_pickplace
+    from actionbind.evaluate_fwm import demo_arrays, demo_negatives
+
+    d = load_pickplace(pp_dir / "data/demos.h5")
+    demos = [demo_arrays(d, e) for e in range(d.num_episodes)]
+    first = demo_negatives(d, "three-towers", demos, 3.0, 1, 50, 0, cache=str(tmp_path))
+    assert first["simulated"] and first["cache"] and first["ok"].all()
+    assert np.nanmax(np.linalg.norm(first["negatives"][0, 0] - demos[0]["actions"], axis=-1)) <= 0.03 + 1e-12
+    monkeypatch.setattr(ev, "simulator_goal_check", lambda *a: pytest.fail("replayed although cached"))
+    again = demo_negatives(d, "three-towers", demos, 3.0, 1, 50, 0, cache=str(tmp_path))
+    np.testing.assert_array_equal(again["negatives"], first["negatives"])
+    if first["resampled"].sum() == 0:   # without resamples the unsimulated draw is the same stream
+        fresh = demo_negatives(d, "three-towers", demos, 3.0, 1, 50, 0, simulate=False, cache="")
+        np.testing.assert_array_equal(fresh["negatives"], first["negatives"])

@@ -300,6 +300,8 @@ class FWMEvalConfig:
     """Resamples allowed per copy whose replay still reaches the goal; a demo hitting the cap is dropped."""
     simulate: bool = True
     """Replay perturbed copies in the simulator (PyBullet) and resample those that reach the goal."""
+    negatives_cache: str = "auto"
+    """Cache of the simulated copies (model-independent): auto (<demos>.negatives/ beside each file), "" off, or a folder."""
     attention_demos: int = 3
     """Soft attention: demos per file plotted to attention-<task>.png (weights of all demos go to the .npz)."""
     seed: int = 0

@@ -10,7 +10,8 @@ Follows FWM §IV-A and ``shared/spec/pickplace.md`` §9:
   zero-shot tasks.
 * **Action ranking** (Hits@1, MRR): every action of a demo is moved by r (cos th, sin th), r ~ U[0, eps],
   10 copies per demo; a copy whose replay in the simulator still reaches the goal is resampled (up to
-  ``max_tries``; the demo is dropped at the cap). The 11 sequences are rolled out from E(s_0) and ranked by
+  ``max_tries``; the demo is dropped at the cap). The copies do not depend on the model and are cached beside
+  the demo file (:func:`demo_negatives`). The 11 sequences are rolled out from E(s_0) and ranked by
   their squared distance to E(s_T) (:func:`actionbind.metrics.ranking.candidate_ranks`).
 * **Attention** (soft runs): alpha per object at every demo step, from the encoded state E(s_t) and from
   the rollout's predicted state; saved to ``attention-<task>.npz``/``.json``, a few demos plotted to PNG.
@@ -31,7 +32,7 @@ from torch import nn
 from actionbind.data.pickplace_sets import PickPlaceStates, normalize_xy
 from actionbind.data.pickplace_store import PickPlaceData, load_pickplace
 from actionbind.envs.pickplace import config as C
-from actionbind.envs.pickplace.tasks import ZERO_SHOT_TASKS
+from actionbind.envs.pickplace.tasks import TASKS, ZERO_SHOT_TASKS
 from actionbind.errors import ActionbindError
 from actionbind.metrics.position import position_rmse
 from actionbind.metrics.ranking import candidate_ranks, ranking_metrics
@@ -191,16 +192,69 @@ def demo_arrays(data: PickPlaceData, e: int) -> dict[str, np.ndarray]:
             "action_type": data["action_type"][tr], "cube": data["cube"][tr]}
 
 
+def demo_negatives(d: PickPlaceData, task: str, demos: list[dict], eps_cm: float, copies: int, max_tries: int,
+                   seed: int, simulate: bool = True, goal_check_factory=None, cache: str = "auto") -> dict:
+    """The perturbed copies of every demo of a file at one eps: ``negatives`` [E, copies, Tmax, 2] metres
+    (NaN beyond a demo's end), ``ok`` [E] (False: dropped at the resample cap), ``resampled`` [E].
+
+    They do not depend on the model: the generator is seeded by (seed, eps, task), so every run is ranked
+    against the same negatives, and with the simulator they are cached (``cache`` "auto": in
+    ``<demos>.negatives/`` beside the demo file; "": off; else a folder), since the replays dominate the cost.
+    """
+    simulated = goal_check_factory is not None or simulate
+    path = None
+    if cache and simulated and goal_check_factory is None:
+        folder = Path(str(d.path) + ".negatives") if cache == "auto" else Path(cache)
+        path = folder / f"{task}-eps{eps_cm:g}cm-copies{copies}-tries{max_tries}-seed{seed}.npz"
+        if path.exists():
+            with np.load(path) as f:
+                if np.array_equal(f["episode_seed"], d["episode_seed"]):
+                    return {"negatives": f["negatives"], "ok": f["ok"], "resampled": f["resampled"],
+                            "simulated": True, "cache": str(path)}
+    rng = np.random.default_rng([int(seed), int(round(eps_cm * 1000)), TASKS.index(task) if task in TASKS else 99])
+    env = None
+    if simulated and goal_check_factory is None:
+        from actionbind.envs.pickplace.env import PickPlaceEnv
+
+        env = PickPlaceEnv(task=task)
+    E, Tmax = len(demos), max(len(x["actions"]) for x in demos)
+    out = {"negatives": np.full((E, copies, Tmax, 2), np.nan), "ok": np.zeros(E, bool),
+           "resampled": np.zeros(E, np.int64)}
+    try:
+        for e, demo in enumerate(demos):
+            if goal_check_factory is not None:
+                check = goal_check_factory(d, e)
+            else:
+                check = simulator_goal_check(env, int(d["episode_seed"][e])) if env is not None else None
+            negs, out["resampled"][e] = sample_negatives(demo["actions"], eps_cm / CM, copies, rng, check, max_tries)
+            if negs is not None:
+                out["ok"][e] = True
+                out["negatives"][e, :, :negs.shape[1]] = negs
+    finally:
+        if env is not None:
+            env.close()
+    if path is not None:
+        arrays = {**out, "episode_seed": d["episode_seed"]}
+
+        def write(tmp: str) -> None:
+            with open(tmp, "wb") as f:
+                np.savez_compressed(f, **arrays)
+        runs.atomic_write(path, write)
+    return {**out, "simulated": simulated, "cache": str(path) if path else ""}
+
+
 # -- the driver --------------------------------------------------------------------------------------------
 
 def evaluate_fwm(run_dir: str | Path, data: Sequence[str | Path], *, probe_data: str = "", probe_states: int = 0,
                  probe_epochs: int = 5, probe_lr: float = 1e-3, probe_batch: int = 256, probe_hidden: int = 256,
                  ranking: bool = True, eps_cm: Sequence[float] = (3.0,), copies: int = 10, max_tries: int = 50,
                  simulate: bool = True, attention_demos: int = 3, seed: int = 0, weights: str = "model.safetensors",
-                 batch: int = 1024, device: str = "auto", goal_check_factory=None, save: bool = True) -> dict:
+                 batch: int = 1024, device: str = "auto", negatives_cache: str = "auto", goal_check_factory=None,
+                 save: bool = True) -> dict:
     """Evaluate a factored run on demo files; returns (and saves to ``eval.json``) the results.
 
     ``goal_check_factory(data, e)`` -> callable (or None) replaces the simulator check (tests).
+    ``negatives_cache``: see :func:`demo_negatives`.
     """
     t0 = time.perf_counter()
     run_dir = Path(run_dir)
@@ -225,7 +279,6 @@ def evaluate_fwm(run_dir: str | Path, data: Sequence[str | Path], *, probe_data:
     if save:
         runs.save_weights(probe.state_dict(), run_dir / "probe.safetensors")
 
-    rng = np.random.default_rng(seed)
     pooled: dict[str, list] = {"pos": [], "ranks": {}}
     for path in data:
         d = load_pickplace(path)
@@ -260,35 +313,25 @@ def evaluate_fwm(run_dir: str | Path, data: Sequence[str | Path], *, probe_data:
         # -- ranking ----------------------------------------------------------------------------------
         if ranking:
             res["ranking"] = {}
-            env = None
-            if simulate and goal_check_factory is None:
-                from actionbind.envs.pickplace.env import PickPlaceEnv
-
-                env = PickPlaceEnv(task=task)
             for eps in eps_cm:
-                ranks, resampled, dropped = [], 0, 0
+                neg = demo_negatives(d, task, demos, eps, copies, max_tries, seed, simulate, goal_check_factory,
+                                     negatives_cache)
+                ranks = []
                 for e, demo in enumerate(demos):
-                    if goal_check_factory is not None:
-                        check = goal_check_factory(d, e)
-                    else:
-                        check = simulator_goal_check(env, int(d["episode_seed"][e])) if env is not None else None
-                    negs, n_res = sample_negatives(demo["actions"], eps / CM, copies, rng, check, max_tries)
-                    resampled += n_res
-                    if negs is None:
-                        dropped += 1
+                    if not neg["ok"][e]:
                         continue
-                    seqs = np.concatenate([demo["actions"][None], negs])                    # [M, T, 2]
+                    T = len(demo["actions"])
+                    seqs = np.concatenate([demo["actions"][None], neg["negatives"][e, :, :T]])   # [M, T, 2]
                     acts = model_actions(seqs, np.broadcast_to(demo["action_type"], seqs.shape[:2]), bit)
                     s = demo["states"]
-                    zs, _ = rollout(model, z_all[s[:1]].expand(len(seqs), -1, -1), acts, dev)
+                    zs, _ = rollout(model, z_all[s[:1]].expand(len(seqs), -1, -1), acts, dev)  # [M, T+1, K, Dz]
                     ranks.append(int(candidate_ranks(z_all[s[-1:]], zs[None, :, -1])[0]))
                 r = np.asarray(ranks, np.int64)
                 pooled["ranks"].setdefault(eps, []).append((task, r))
                 res["ranking"][f"{eps:g}cm"] = {**(ranking_metrics(r, (1,)) if len(r) else {}), "demos": len(r),
-                                                "dropped": dropped, "resampled": resampled,
-                                                "simulated": env is not None or goal_check_factory is not None}
-            if env is not None:
-                env.close()
+                                                "dropped": int((~neg["ok"]).sum()),
+                                                "resampled": int(neg["resampled"].sum()),
+                                                "simulated": bool(neg["simulated"]), "cache": neg["cache"]}
 
         # -- attention read-out -----------------------------------------------------------------------
         if alpha_enc and save:
