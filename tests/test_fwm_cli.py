@@ -11,14 +11,8 @@ pytest.importorskip("pybullet")
 
 
 @pytest.fixture(scope="module")
-def pp_dir(tmp_path_factory):
-    """40 training transitions and 2 three-towers demos (6 actions each)."""
-    from actionbind.data.pickplace import collect_pickplace_demos, collect_pickplace_train
-
-    d = tmp_path_factory.mktemp("fwm")
-    collect_pickplace_train(d / "data/train.h5", transitions=40, seed=3, chunk_size=1, progress=False)
-    collect_pickplace_demos("three-towers", d / "data/demos.h5", episodes=2, seed=5, chunk_size=1, progress=False)
-    return d
+def pp_dir(pickplace_tiny):
+    return pickplace_tiny
 
 
 def test_train_resume_eval_soft(pp_dir):
@@ -85,12 +79,12 @@ def test_simulated_negatives_are_cached(pp_dir, tmp_path, monkeypatch):
 
     d = load_pickplace(pp_dir / "data/demos.h5")
     demos = [demo_arrays(d, e) for e in range(d.num_episodes)]
-    first = demo_negatives(d, "three-towers", demos, 3.0, 1, 50, 0, cache=str(tmp_path))
+    first = demo_negatives(d, "three-towers", demos, 3.0, 1, 50, 0, cache=str(tmp_path), workers=2)
     assert first["simulated"] and first["cache"] and first["ok"].all()
     assert np.nanmax(np.linalg.norm(first["negatives"][0, 0] - demos[0]["actions"], axis=-1)) <= 0.03 + 1e-12
+    serial = demo_negatives(d, "three-towers", demos, 3.0, 1, 50, 0, cache="", workers=1)
+    np.testing.assert_array_equal(serial["negatives"], first["negatives"])   # independent of the workers
+    np.testing.assert_array_equal(serial["resampled"], first["resampled"])
     monkeypatch.setattr(ev, "simulator_goal_check", lambda *a: pytest.fail("replayed although cached"))
     again = demo_negatives(d, "three-towers", demos, 3.0, 1, 50, 0, cache=str(tmp_path))
     np.testing.assert_array_equal(again["negatives"], first["negatives"])
-    if first["resampled"].sum() == 0:   # without resamples the unsimulated draw is the same stream
-        fresh = demo_negatives(d, "three-towers", demos, 3.0, 1, 50, 0, simulate=False, cache="")
-        np.testing.assert_array_equal(fresh["negatives"], first["negatives"])

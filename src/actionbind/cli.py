@@ -171,7 +171,7 @@ def cmd_eval_fwm(run: str, args: list[str]) -> int:
                           probe_hidden=cfg.probe_hidden, ranking=cfg.ranking, eps_cm=cfg.eps_cm, copies=cfg.copies,
                           max_tries=cfg.max_tries, simulate=cfg.simulate, attention_demos=cfg.attention_demos,
                           seed=cfg.seed, weights=cfg.weights, batch=cfg.batch, device=cfg.device,
-                          negatives_cache=cfg.negatives_cache)
+                          negatives_cache=cfg.negatives_cache, workers=cfg.workers)
     print(json.dumps(result, indent=2))
     print(format_fwm(Path(cfg.run).name, result))
     return 0

@@ -300,6 +300,8 @@ class FWMEvalConfig:
     """Resamples allowed per copy whose replay still reaches the goal; a demo hitting the cap is dropped."""
     simulate: bool = True
     """Replay perturbed copies in the simulator (PyBullet) and resample those that reach the goal."""
+    workers: int = 1
+    """Processes replaying perturbed copies, one simulator each (the copies do not depend on it)."""
     negatives_cache: str = "auto"
     """Cache of the simulated copies (model-independent): auto (<demos>.negatives/ beside each file), "" off, or a folder."""
     attention_demos: int = 3
@@ -314,7 +316,7 @@ class FWMEvalConfig:
     """auto, cpu or cuda."""
 
     def __post_init__(self):
-        if self.copies < 1 or self.max_tries < 1 or self.probe_epochs < 0 or self.probe_batch < 1:
-            raise ActionbindError("copies, max_tries and probe_batch must be >= 1 and probe_epochs >= 0")
+        if min(self.copies, self.max_tries, self.probe_batch, self.workers) < 1 or self.probe_epochs < 0:
+            raise ActionbindError("copies, max_tries, probe_batch and workers must be >= 1 and probe_epochs >= 0")
         if any(e <= 0 for e in self.eps_cm):
             raise ActionbindError(f"eps_cm must be positive, got {self.eps_cm}")

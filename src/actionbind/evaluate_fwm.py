@@ -192,14 +192,30 @@ def demo_arrays(data: PickPlaceData, e: int) -> dict[str, np.ndarray]:
             "action_type": data["action_type"][tr], "cube": data["cube"][tr]}
 
 
+_SIM_ENVS: dict[str, object] = {}   # one simulator per process and task, reused across demos
+
+
+def _simulated_negatives(job: tuple) -> tuple[np.ndarray | None, int]:
+    """``sample_negatives`` of one demo against the simulator (a picklable job for worker processes)."""
+    task, episode_seed, actions, eps, copies, max_tries, rng_key = job
+    if task not in _SIM_ENVS:
+        from actionbind.envs.pickplace.env import PickPlaceEnv
+
+        _SIM_ENVS[task] = PickPlaceEnv(task=task)
+    check = simulator_goal_check(_SIM_ENVS[task], episode_seed)
+    return sample_negatives(actions, eps, copies, np.random.default_rng(rng_key), check, max_tries)
+
+
 def demo_negatives(d: PickPlaceData, task: str, demos: list[dict], eps_cm: float, copies: int, max_tries: int,
-                   seed: int, simulate: bool = True, goal_check_factory=None, cache: str = "auto") -> dict:
+                   seed: int, simulate: bool = True, goal_check_factory=None, cache: str = "auto",
+                   workers: int = 1) -> dict:
     """The perturbed copies of every demo of a file at one eps: ``negatives`` [E, copies, Tmax, 2] metres
     (NaN beyond a demo's end), ``ok`` [E] (False: dropped at the resample cap), ``resampled`` [E].
 
-    They do not depend on the model: the generator is seeded by (seed, eps, task), so every run is ranked
-    against the same negatives, and with the simulator they are cached (``cache`` "auto": in
-    ``<demos>.negatives/`` beside the demo file; "": off; else a folder), since the replays dominate the cost.
+    They do not depend on the model: each demo's generator is seeded by (seed, eps, task, demo), so every run
+    is ranked against the same negatives whatever the number of ``workers`` (processes, one simulator
+    each), and with the simulator they are cached (``cache`` "auto": in ``<demos>.negatives/`` beside the
+    demo file; "": off; else a folder), since the replays dominate the cost.
     """
     simulated = goal_check_factory is not None or simulate
     path = None
@@ -211,28 +227,29 @@ def demo_negatives(d: PickPlaceData, task: str, demos: list[dict], eps_cm: float
                 if np.array_equal(f["episode_seed"], d["episode_seed"]):
                     return {"negatives": f["negatives"], "ok": f["ok"], "resampled": f["resampled"],
                             "simulated": True, "cache": str(path)}
-    rng = np.random.default_rng([int(seed), int(round(eps_cm * 1000)), TASKS.index(task) if task in TASKS else 99])
-    env = None
-    if simulated and goal_check_factory is None:
-        from actionbind.envs.pickplace.env import PickPlaceEnv
-
-        env = PickPlaceEnv(task=task)
     E, Tmax = len(demos), max(len(x["actions"]) for x in demos)
     out = {"negatives": np.full((E, copies, Tmax, 2), np.nan), "ok": np.zeros(E, bool),
            "resampled": np.zeros(E, np.int64)}
-    try:
-        for e, demo in enumerate(demos):
-            if goal_check_factory is not None:
-                check = goal_check_factory(d, e)
-            else:
-                check = simulator_goal_check(env, int(d["episode_seed"][e])) if env is not None else None
-            negs, out["resampled"][e] = sample_negatives(demo["actions"], eps_cm / CM, copies, rng, check, max_tries)
-            if negs is not None:
-                out["ok"][e] = True
-                out["negatives"][e, :, :negs.shape[1]] = negs
-    finally:
-        if env is not None:
-            env.close()
+    key = (int(seed), int(round(eps_cm * 1000)), TASKS.index(task) if task in TASKS else 99)
+    jobs = [(task, int(d["episode_seed"][e]), demo["actions"], eps_cm / CM, copies, max_tries, (*key, e))
+            for e, demo in enumerate(demos)]
+    if goal_check_factory is not None or not simulate:
+        results = [sample_negatives(j[2], j[3], j[4], np.random.default_rng(j[6]),
+                                    goal_check_factory(d, e) if goal_check_factory else None, j[5])
+                   for e, j in enumerate(jobs)]
+    elif workers > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+            results = list(pool.map(_simulated_negatives, jobs, chunksize=max(1, len(jobs) // (4 * workers))))
+    else:
+        results = [_simulated_negatives(j) for j in jobs]
+    for e, (negs, resampled) in enumerate(results):
+        out["resampled"][e] = resampled
+        if negs is not None:
+            out["ok"][e] = True
+            out["negatives"][e, :, :negs.shape[1]] = negs
     if path is not None:
         arrays = {**out, "episode_seed": d["episode_seed"]}
 
@@ -249,8 +266,8 @@ def evaluate_fwm(run_dir: str | Path, data: Sequence[str | Path], *, probe_data:
                  probe_epochs: int = 5, probe_lr: float = 1e-3, probe_batch: int = 256, probe_hidden: int = 256,
                  ranking: bool = True, eps_cm: Sequence[float] = (3.0,), copies: int = 10, max_tries: int = 50,
                  simulate: bool = True, attention_demos: int = 3, seed: int = 0, weights: str = "model.safetensors",
-                 batch: int = 1024, device: str = "auto", negatives_cache: str = "auto", goal_check_factory=None,
-                 save: bool = True) -> dict:
+                 batch: int = 1024, device: str = "auto", negatives_cache: str = "auto", workers: int = 1,
+                 goal_check_factory=None, save: bool = True) -> dict:
     """Evaluate a factored run on demo files; returns (and saves to ``eval.json``) the results.
 
     ``goal_check_factory(data, e)`` -> callable (or None) replaces the simulator check (tests).
@@ -315,7 +332,7 @@ def evaluate_fwm(run_dir: str | Path, data: Sequence[str | Path], *, probe_data:
             res["ranking"] = {}
             for eps in eps_cm:
                 neg = demo_negatives(d, task, demos, eps, copies, max_tries, seed, simulate, goal_check_factory,
-                                     negatives_cache)
+                                     negatives_cache, workers)
                 ranks = []
                 for e, demo in enumerate(demos):
                     if not neg["ok"][e]:
