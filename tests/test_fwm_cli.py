@@ -25,7 +25,7 @@ def test_train_resume_eval_soft(pp_dir):
     run("train", "--resume", "runs/soft", cwd=d)                       # finished: resumes to a no-op
     p = run("eval", "runs/soft", "--data", "data/demos.h5", "--copies", "2", "--eps-cm", "2", "3",
             "--attention-demos", "2", "--device", "cpu", cwd=d)
-    assert "three-towers" in p.stdout and "zero-shot (pooled)" in p.stdout
+    assert "three-towers" in p.stdout and "zero-shot (pooled)" in p.stdout and "paper (Fig. 1" in p.stdout
     res = json.loads((d / "runs/soft/eval.json").read_text())
     task = res["tasks"]["three-towers"]
     pos = task["position"]

@@ -108,7 +108,7 @@ def cmd_train(args: list[str]) -> int:
         from actionbind.evaluate_fwm import evaluate_fwm
 
         result = evaluate_fwm(run_dir, (cfg.eval_data,), device=cfg.device)
-        print(format_fwm(Path(run_dir).name, result))
+        print(format_fwm(Path(run_dir).name, result, preset))
     elif cfg.eval_data and Path(cfg.eval_data).exists():
         from actionbind.evaluate import evaluate
 
@@ -142,9 +142,12 @@ def cmd_eval(args: list[str]) -> int:
     return 0
 
 
-def format_fwm(name: str, result: dict) -> str:
-    """Per task: position RMSE (cm; headline, encoded states) and Hits@1 / MRR (%) per eps."""
-    lines = [f"{name}: task  RMSE cm (rollout t=0..T)  RMSE cm (encoded)  ranking"]
+def format_fwm(name: str, result: dict, preset: str = "") -> str:
+    """Per task: position RMSE (cm; headline, encoded states) and Hits@1 / MRR (%) per eps; the paper's Fig. 1."""
+    from actionbind.presets import PAPER_FIG1
+
+    lines = [f"{name}  (RMSE cm: rollout t = 0..T / encoded states; ranking: Hits@1, MRR in %)",
+             f"  {'task':26s} {'RMSE':>8s} {'encoded':>8s}  ranking"]
     rows = dict(result["tasks"])
     if "zero_shot" in result:
         rows["zero-shot (pooled)"] = result["zero_shot"]
@@ -152,7 +155,10 @@ def format_fwm(name: str, result: dict) -> str:
         p = r["position"]
         rk = "  ".join(f"{k}: H@1 {100 * v['hits@1']:.1f} MRR {100 * v['mrr']:.1f}"
                        for k, v in r.get("ranking", {}).items() if "hits@1" in v)
-        lines.append(f"  {task:20s} {p['rmse']:8.2f} {p['rmse_encoded']:8.2f}  {rk}")
+        lines.append(f"  {task:26s} {p['rmse']:8.2f} {p['rmse_encoded']:8.2f}  {rk}")
+    if preset in PAPER_FIG1:
+        rmse, hits = PAPER_FIG1[preset]
+        lines.append(f"  {'paper (Fig. 1, zero-shot)':26s} {rmse:8.2f} {'-':>8s}  H@1 {hits:.1f}")
     return "\n".join(lines)
 
 
@@ -162,7 +168,7 @@ def cmd_eval_fwm(run: str, args: list[str]) -> int:
     from actionbind.runs import load_config
 
     cfg = _tyro(FWMEvalConfig, FWMEvalConfig(run=run), args, "actionbind eval (factored run)")
-    train_cfg, _ = load_config(cfg.run)
+    train_cfg, preset = load_config(cfg.run)
     data = cfg.data or ((train_cfg.eval_data,) if train_cfg.eval_data else ())
     if not data:
         raise ActionbindError(f"no demo files: pass --data DEMOS.h5 [...] (the run {cfg.run} names none)")
@@ -173,7 +179,7 @@ def cmd_eval_fwm(run: str, args: list[str]) -> int:
                           seed=cfg.seed, weights=cfg.weights, batch=cfg.batch, device=cfg.device,
                           negatives_cache=cfg.negatives_cache, workers=cfg.workers)
     print(json.dumps(result, indent=2))
-    print(format_fwm(Path(cfg.run).name, result))
+    print(format_fwm(Path(cfg.run).name, result, preset))
     return 0
 
 

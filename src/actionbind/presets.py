@@ -112,6 +112,12 @@ PAPER_TABLE1 = {
 }
 
 
+# Fig. 1 of the paper (zero-shot tasks, 4 seeds, read off the plot): {preset: (RMSE cm, Hits@1 %)}.
+PAPER_FIG1 = {"pickplace-fwm-l1": (4.2, 27.0), "pickplace-fwm-l2": (1.92, 95.5), "pickplace-fwm-l3": (1.58, 96.5),
+              "pickplace-fwm-l4": (1.55, 97.0), "pickplace-soft-l1": (1.43, 90.5), "pickplace-soft-l2": (1.36, 96.3),
+              "pickplace-soft-l3": (1.41, 97.7), "pickplace-soft-l4": (1.38, 97.8)}
+
+
 def paper_row(preset: str) -> dict | None:
     """Table 1 values of a preset in the shape of an eval result (fractions), or None."""
     base = preset.removesuffix("-quick")
