@@ -129,6 +129,7 @@ def position_summary(pred: np.ndarray, true: np.ndarray, held: np.ndarray, step:
     out = {"rmse": position_rmse(pred, true), "rmse_euclidean": position_rmse(pred, true, kind="euclidean"),
            "rmse_encoded": position_rmse(pred_enc, true),
            "rmse_encoded_euclidean": position_rmse(pred_enc, true, kind="euclidean"),
+           "rmse_t0": position_rmse(pred[~later], true[~later]),
            "rmse_rollout": position_rmse(pred[later], true[later]),
            "rmse_rollout_euclidean": position_rmse(pred[later], true[later], kind="euclidean"),
            "rmse_no_held": position_rmse(pred, true, mask=~held),
