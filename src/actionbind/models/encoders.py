@@ -53,10 +53,10 @@ class Encoder(nn.Module):
 
         self.patchify = kind == "small"  # stride == kernel: the first conv is a matmul over disjoint patches
 
-    def extract(self, obs: torch.Tensor) -> torch.Tensor:
+    def extract(self, obs: torch.Tensor, reference: bool = False) -> torch.Tensor:
         """Slot maps [B, K, h, w]. The small encoder's first conv runs as a patch matmul (same maths as the
         Conv2d, but its backward is a plain matmul rather than a slow strided-conv kernel)."""
-        if not self.patchify:
+        if reference or not self.patchify:
             return self.cnn(obs)
         conv = self.cnn[0]
         B, C, H, W = obs.shape
@@ -65,8 +65,8 @@ class Encoder(nn.Module):
         x = F.linear(patches.reshape(B, H // k, W // k, C * k * k), conv.weight.flatten(1), conv.bias)  # [B, h, w, 32]
         return self.cnn[1:](x.permute(0, 3, 1, 2))              # [B, K, h, w]
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        maps = self.extract(obs)                                # [B, K, h, w]
+    def forward(self, obs: torch.Tensor, reference: bool = False) -> torch.Tensor:
+        maps = self.extract(obs, reference)                     # [B, K, h, w]
         h = maps.flatten(2)                                     # [B, K, h*w]
         h = self.mlp[:-1](h)                                    # [B, K, H]
         last = self.mlp[-1]

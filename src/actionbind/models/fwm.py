@@ -97,8 +97,11 @@ class FactoredWorldModel(nn.Module):
         if cfg.xavier_init:
             init_conv_xavier(self)
 
-    def encode(self, obs: torch.Tensor) -> torch.Tensor:
-        """Factored states float [B, K, 14, 18, 18] -> latents [B, K, Dz] fp32 (also under autocast)."""
+    def encode(self, obs: torch.Tensor, reference: bool = False) -> torch.Tensor:
+        """Factored states float [B, K, 14, 18, 18] -> latents [B, K, Dz] fp32 (also under autocast).
+
+        ``reference`` is accepted for interface parity with :class:`WorldModel` (there is no fast path here).
+        """
         return self.encoder(obs).float()
 
     def attention_weights(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:

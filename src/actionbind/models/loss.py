@@ -35,8 +35,8 @@ def contrastive_loss(model: WorldModel | FactoredWorldModel, obs: torch.Tensor, 
                      reference: bool = False) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Loss and its parts for one batch; o_t and o_t+1 are encoded in two passes (BatchNorm statistics)."""
     norm = energy_norm(sigma)
-    z = model.encode(obs)                                       # [B, K, D]
-    z_next = model.encode(next_obs)                             # [B, K, D]
+    z = model.encode(obs, reference=reference)                  # [B, K, D]
+    z_next = model.encode(next_obs, reference=reference)        # [B, K, D]
     pos = model.positive_energy(z, action, z_next, norm, reference=reference).mean()
     neg = negative_hinge(z, z[perm], norm, hinge, mode)
     loss = pos + neg

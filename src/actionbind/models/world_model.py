@@ -42,9 +42,9 @@ class WorldModel(nn.Module):
                                              value_dim=cfg.value_dim if keep_value else None)
         init_conv_xavier(self)
 
-    def encode(self, obs: torch.Tensor) -> torch.Tensor:
-        """obs float [B, C, H, W] in [0, 1] -> slots [B, K, D] fp32."""
-        return self.encoder(obs)
+    def encode(self, obs: torch.Tensor, reference: bool = False) -> torch.Tensor:
+        """obs float [B, C, H, W] in [0, 1] -> slots [B, K, D] fp32 (``reference``: plain Conv2d path)."""
+        return self.encoder(obs, reference=reference)
 
     def attention_weights(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """[B, K] attention over slots (soft and hard binding only)."""
