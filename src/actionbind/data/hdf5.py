@@ -193,21 +193,24 @@ def read_attrs(path: str | os.PathLike) -> dict[str, Any]:
         return {k: decode_attr(v) for k, v in f.attrs.items()}
 
 
-def open_dataset(path: str | os.PathLike) -> h5py.File:
-    """Open a dataset read-only after checking that it exists and is an actionbind dataset."""
+def open_dataset(path: str | os.PathLike, fmt: str = FORMAT, required: tuple[str, ...] | None = None,
+                 what: str = "an actionbind dataset") -> h5py.File:
+    """Open a dataset file read-only after checking that it exists, is HDF5, has format ``fmt`` and holds
+    the ``required`` datasets; every failure is an :class:`ActionbindError` naming the file."""
     p = Path(path)
     if not p.exists():
-        partial = p.with_name(p.name + ".partial")
-        hint = f" (an unfinished collection left {partial.name})" if partial.exists() else ""
+        partial, parts = p.with_name(p.name + ".partial"), p.with_name(p.name + ".parts")
+        hint = (f" (an unfinished collection left {parts.name}/; rerun it to resume)" if parts.exists() else
+                f" (an unfinished collection left {partial.name})" if partial.exists() else "")
         raise ActionbindError(f"dataset not found: {p}{hint}")
     try:
         f = h5py.File(p, "r")
     except OSError as e:
         raise ActionbindError(f"{p} is not a readable HDF5 file ({e.__class__.__name__}: {e})") from None
-    if decode_attr(f.attrs.get("format")) != FORMAT:
+    if decode_attr(f.attrs.get("format")) != fmt:
         f.close()
-        raise ActionbindError(f"{p} is not an actionbind dataset (attribute format != {FORMAT!r})")
-    missing = [k for k in REQUIRED if k not in f]
+        raise ActionbindError(f"{p} is not {what} (attribute format != {fmt!r})")
+    missing = [k for k in (REQUIRED if required is None else required) if k not in f]
     if missing:
         f.close()
         raise ActionbindError(f"{p} is missing dataset(s) {missing}")

@@ -45,7 +45,7 @@ import h5py
 import numpy as np
 
 from actionbind import __version__
-from actionbind.data.hdf5 import decode_attr, library_versions
+from actionbind.data.hdf5 import decode_attr, library_versions, open_dataset
 from actionbind.envs.pickplace import config as C
 from actionbind.envs.pickplace.observe import factored_state
 from actionbind.errors import ActionbindError
@@ -114,25 +114,7 @@ class PickPlaceWriter:
 
 def open_pickplace(path: str | os.PathLike) -> h5py.File:
     """Open a pick-and-place dataset read-only after checking that it is one."""
-    p = Path(path)
-    if not p.exists():
-        partial = p.with_name(p.name + ".partial")
-        parts = p.with_name(p.name + ".parts")
-        hint = (f" (an unfinished collection left {parts.name}/; rerun it to resume)" if parts.exists() else
-                f" (an unfinished write left {partial.name})" if partial.exists() else "")
-        raise ActionbindError(f"dataset not found: {p}{hint}")
-    try:
-        f = h5py.File(p, "r")
-    except OSError as e:
-        raise ActionbindError(f"{p} is not a readable HDF5 file ({e.__class__.__name__}: {e})") from None
-    if decode_attr(f.attrs.get("format")) != FORMAT:
-        f.close()
-        raise ActionbindError(f"{p} is not a pick-and-place dataset (attribute format != {FORMAT!r})")
-    missing = [k for k in ALL_FIELDS if k not in f]
-    if missing:
-        f.close()
-        raise ActionbindError(f"{p} is missing dataset(s) {missing}")
-    return f
+    return open_dataset(path, FORMAT, tuple(ALL_FIELDS), "a pick-and-place dataset")
 
 
 @dataclass
