@@ -7,7 +7,6 @@ Every field carries a one-line docstring (shown by ``actionbind train --help``).
 from __future__ import annotations
 
 import dataclasses
-import json
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -175,11 +174,6 @@ def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
         raise ActionbindError(f"unknown config field(s) {sorted(unknown)}")
     return TrainConfig(model=model, fwm=fwm, **d)
 
-
-def save_json(obj: Any, path) -> None:
-    from actionbind.runs import atomic_write_text
-
-    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True))
 
 
 @dataclass(frozen=True)

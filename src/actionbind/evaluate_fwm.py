@@ -26,7 +26,6 @@ from typing import Callable, Sequence
 
 import numpy as np
 import torch
-from safetensors.torch import save_file
 from torch import nn
 
 from actionbind.data.pickplace_sets import PickPlaceStates, normalize_xy
@@ -379,7 +378,7 @@ def evaluate_fwm(run_dir: str | Path, data: Sequence[str | Path], *, probe_data:
 def save_attention(run_dir: Path, task: str, alpha_enc: list, alpha_roll: list, types: list, cubes: list,
                    plot_demos: int) -> dict:
     """Write attention-<task>.npz (padded [E, Tmax, K], NaN beyond a demo's end), .json (summary) and .png."""
-    E, Tmax, K = len(alpha_enc), max(len(a) for a in alpha_enc), alpha_enc[0].shape[1]
+    E, Tmax = len(alpha_enc), max(len(a) for a in alpha_enc)
     pad = lambda lst, fill, dt: np.stack([np.concatenate([a, np.full((Tmax - len(a),) + a.shape[1:], fill, dt)])
                                           for a in lst])
     arrays = {"alpha_encoded": pad(alpha_enc, np.nan, np.float32), "alpha_rollout": pad(alpha_roll, np.nan, np.float32),
