@@ -81,11 +81,15 @@ def test_demo_smoke(tmp_path):
 
 
 def test_bench_smoke(tmp_path):
-    p = run("bench", "--models", "hard", "--encoders", "small", "--batch", "16", "--steps", "1",
-            "--reference-steps", "1", "--eval-episodes", "20", "--cubes-frames", "0", "--out", "b.json", cwd=tmp_path)
+    p = run("bench", "--models", "hard", "soft", "--encoders", "small", "fwm", "--batch", "16", "--large-batch", "4",
+            "--steps", "1", "--reference-steps", "1", "--eval-episodes", "20", "--cubes-frames", "0", "--out", "b.json",
+            cwd=tmp_path)
     res = json.loads((tmp_path / "b.json").read_text())
     assert {r["path"] for r in res["training"]} == {"fast", "reference"}
-    assert res["speedups"] and res["eval"]["episodes"] == 20 and "speed-up" in p.stdout
+    # hard attention is not a factored-model binding: fwm rows are soft only
+    assert {(r["encoder"], r["model"]) for r in res["training"]} == {("small", "hard"), ("small", "soft"), ("fwm", "soft")}
+    assert len(res["speedups"]) == 6 and res["eval"]["episodes"] == 20 and "speed-up" in p.stdout
+    assert res["machine"]["allocator"]
 
 
 def test_terminated_collection_leaves_no_file(tmp_path):

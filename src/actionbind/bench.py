@@ -3,7 +3,7 @@
 Everything is measured side by side in one process on this machine:
 
 * the matmul peak of the machine in fp32 and in the reduced precision (a large square matmul);
-* per model (copy / soft / hard) and encoder (small / large): ms per training step (forward, backward,
+* per model (copy / soft / hard) and encoder (small / large; fwm: the factored model): ms per training step (forward, backward,
   Adam), transitions per second, matmul+conv FLOPs per step (``torch.utils.flop_counter``), achieved FLOP/s
   and its fraction of the peak of the same precision;
 * the reference implementation (the original code's structure: edge list + scatter-add, K full GNN passes
@@ -24,22 +24,24 @@ from pathlib import Path
 
 import torch
 
-from actionbind.config import ModelConfig, TrainConfig
+from actionbind.config import FWMConfig, ModelConfig, TrainConfig
 from actionbind.models.loss import contrastive_loss
+from actionbind.models.fwm import FactoredWorldModel
 from actionbind.models.world_model import WorldModel
-from actionbind.precision import autocast, resolve_precision
+from actionbind.precision import autocast, resolve_precision, tune_cpu_allocator
 
 
 @dataclass(frozen=True)
 class BenchConfig:
     models: tuple[str, ...] = ("copy", "soft", "hard")
     """Bindings to benchmark."""
-    encoders: tuple[str, ...] = ("small", "large")
-    """Encoders to benchmark (small: Shapes, large: Cubes)."""
+    encoders: tuple[str, ...] = ("small", "large", "fwm")
+    """Encoders to benchmark (small: Shapes, large: Cubes, fwm: the factored pick-and-place model with
+    one GNN layer, copy and soft bindings only)."""
     batch: int = 1024
     """Batch size for the small encoder (the paper's 1024)."""
     large_batch: int = 256
-    """Batch size for the large encoder."""
+    """Batch size for the large encoder and the factored model (Fig. 1: 256)."""
     steps: int = 5
     """Timed training steps per measurement (after 2 warm-up steps)."""
     reference: bool = True
@@ -82,19 +84,28 @@ def _batch(cfg: ModelConfig, B: int):
     return obs, a, nxt, torch.randperm(B, generator=g)
 
 
-def time_train_step(cfg: ModelConfig, B: int, precision: str, reference: bool, steps: int) -> dict:
+def _fwm_batch(cfg: FWMConfig, B: int):
+    g = torch.Generator().manual_seed(0)
+    shape = (B, cfg.num_slots, cfg.in_channels, cfg.crop_size, cfg.crop_size)
+    return (torch.rand(shape, generator=g), torch.rand(B, cfg.action_dim, generator=g) * 2 - 1,
+            torch.rand(shape, generator=g), torch.randperm(B, generator=g))
+
+
+def time_train_step(cfg: ModelConfig | FWMConfig, B: int, precision: str, reference: bool, steps: int) -> dict:
     """ms per step and FLOPs per step of one configuration."""
     from torch.utils.flop_counter import FlopCounterMode
 
     torch.manual_seed(0)
-    model = WorldModel(cfg)
+    factored = isinstance(cfg, FWMConfig)
+    model = FactoredWorldModel(cfg) if factored else WorldModel(cfg)
     opt = torch.optim.Adam(model.parameters(), lr=5e-4, fused=not reference)
-    obs, a, nxt, perm = _batch(cfg, B)
+    obs, a, nxt, perm = _fwm_batch(cfg, B) if factored else _batch(cfg, B)
     dev = torch.device("cpu")
+    mode = "slot_mean" if factored else "per_slot"
 
     def step():
         with autocast(dev, precision):
-            loss, _ = contrastive_loss(model, obs, a, nxt, perm, reference=reference)
+            loss, _ = contrastive_loss(model, obs, a, nxt, perm, mode=mode, reference=reference)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -116,7 +127,9 @@ def bench_training(cfg: BenchConfig, precision: str, peaks: dict) -> list[dict]:
     for enc in cfg.encoders:
         B = cfg.batch if enc == "small" else cfg.large_batch
         for binding in cfg.models:
-            mcfg = ModelConfig(binding=binding, encoder=enc)
+            if enc == "fwm" and binding not in ("copy", "soft"):
+                continue
+            mcfg = FWMConfig(binding=binding) if enc == "fwm" else ModelConfig(binding=binding, encoder=enc)
             variants = [("fast", precision, False), ("fast", "fp32", False)]
             if cfg.reference:
                 variants.append(("reference", "fp32", True))
@@ -175,7 +188,7 @@ def run_bench(cfg: BenchConfig) -> dict:
     from actionbind.runs import run_metadata
 
     precision = resolve_precision(cfg.precision, torch.device("cpu"))
-    results: dict = {"machine": run_metadata(), "precision": precision}
+    results: dict = {"machine": run_metadata(allocator=tune_cpu_allocator()), "precision": precision}
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, reduced precision: {precision}")
     peaks = {"fp32": matmul_peak(torch.float32)}
     if precision != "fp32":

@@ -22,7 +22,7 @@ from actionbind.errors import ActionbindError
 from actionbind.metrics.correlation import slot_correlation
 from actionbind.metrics.ranking import duplicate_pairs, positive_ranks, ranking_metrics
 from actionbind.models.world_model import WorldModel
-from actionbind.precision import autocast, resolve_device, resolve_precision
+from actionbind.precision import autocast, resolve_device, resolve_precision, tune_cpu_allocator
 from actionbind.train import check_data_fits
 from actionbind import runs
 
@@ -66,6 +66,8 @@ def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] =
     t0 = time.perf_counter()
     dev = resolve_device(device)
     prec = resolve_precision(precision, dev)
+    if dev.type == "cpu":
+        tune_cpu_allocator()
     model, cfg = runs.load_model(run_dir, weights, device=str(dev))
     ep = load_episodes(data)
     paths = PathSet(ep, cfg.action_encoding)

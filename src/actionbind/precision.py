@@ -9,6 +9,9 @@ and the loss stay fp32 (the models cast at those points), which the spec's measu
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import os
+import sys
 
 import torch
 
@@ -56,3 +59,29 @@ def autocast(device: torch.device, precision: str):
         return contextlib.nullcontext()
     dtype = torch.bfloat16 if precision == "bf16" else torch.float16
     return torch.autocast(device.type, dtype=dtype)
+
+
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3   # glibc mallopt parameters (malloc.h)
+_allocator_tuning: str | None = None
+
+
+def tune_cpu_allocator() -> str:
+    """Keep large CPU temporaries in glibc's heap instead of fresh ``mmap`` pages.
+
+    A training step allocates and frees tens of tensors of 10-40 MB. By default glibc serves those with
+    ``mmap`` and returns them with ``munmap``, so every step page-faults (and zeroes) them again; raising the
+    mmap threshold to its maximum (32 MiB) and the trim threshold to 1 GiB lets freed blocks be reused. Measured
+    here: a Shapes hard-attention step 223 -> 204 ms (bf16, 2 cores). Process-wide and idempotent; set
+    ``ACTIONBIND_MALLOC=default`` to leave the allocator alone. Returns what was done (for run metadata).
+    """
+    global _allocator_tuning
+    if _allocator_tuning is None:
+        _allocator_tuning = "default"
+        if os.environ.get("ACTIONBIND_MALLOC", "") != "default" and sys.platform.startswith("linux"):
+            try:
+                libc = ctypes.CDLL("libc.so.6")
+                ok = libc.mallopt(_M_MMAP_THRESHOLD, 32 << 20) == 1 and libc.mallopt(_M_TRIM_THRESHOLD, 1 << 30) == 1
+                _allocator_tuning = "glibc mmap_threshold=32MiB trim_threshold=1GiB" if ok else "default"
+            except (OSError, AttributeError):   # not glibc (musl, ...): nothing to tune
+                pass
+    return _allocator_tuning

@@ -29,7 +29,7 @@ from actionbind.data.hdf5 import load_episodes
 from actionbind.data.pickplace_sets import PickPlaceTransitions
 from actionbind.errors import ActionbindError
 from actionbind.models.loss import contrastive_loss
-from actionbind.precision import autocast, resolve_device, resolve_precision
+from actionbind.precision import autocast, resolve_device, resolve_precision, tune_cpu_allocator
 from actionbind import runs
 
 
@@ -78,6 +78,7 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
     precision = resolve_precision(cfg.precision, device)
+    allocator = tune_cpu_allocator() if device.type == "cpu" else "default"
 
     # -- data ----------------------------------------------------------------------------------------
     if cfg.model_kind == "fwm":
@@ -112,8 +113,8 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
         return run_dir
     best_state = (load_file(str(run_dir / "model.safetensors")) if start_epoch > 0
                   else {k: v.detach().clone() for k, v in model.state_dict().items()})
-    meta = runs.run_metadata(device=str(device), precision=precision, preset=preset, transitions=N,
-                             parameters=sum(p.numel() for p in model.parameters()), resumed_at_epoch=start_epoch)
+    meta = runs.run_metadata(device=str(device), precision=precision, allocator=allocator, preset=preset,
+                             transitions=N, parameters=sum(p.numel() for p in model.parameters()), resumed_at_epoch=start_epoch)
     meta_path = run_dir / "metadata.json"
     if start_epoch > 0 and meta_path.exists():  # keep the first start's metadata, list the resumes
         first = json.loads(meta_path.read_text())

@@ -135,3 +135,26 @@ def test_config_roundtrip_and_validation():
         FWMConfig(binding="hard")
     with pytest.raises(ActionbindError, match="model_kind"):
         TrainConfig(model_kind="x")
+
+
+def test_fast_encoder_equals_plain_conv_stack(tol=1e-4):
+    """Channels-last convs and the last conv as a Linear give the Conv2d stack's latents and gradients (fp32)."""
+    m = make("soft", 2)
+    obs, a = inputs(B=4)
+    nxt = obs.flip(0)
+    out = []
+    for ref in (False, True):
+        m.zero_grad()
+        loss, _ = contrastive_loss(m, obs, a, nxt, torch.tensor([1, 2, 3, 0]), mode="slot_mean", reference=ref)
+        loss.backward()
+        out.append((m.encode(obs, reference=ref).detach(), loss.detach(),
+                    {n: p.grad.clone() for n, p in m.named_parameters() if p.grad is not None}))
+    (z0, l0, g0), (z1, l1, g1) = out
+    torch.testing.assert_close(z0, z1, rtol=tol, atol=tol)
+    torch.testing.assert_close(l0, l1, rtol=tol, atol=tol)
+    assert g0.keys() == g1.keys() and "encoder.cnn.6.weight" in g0
+    for n in g0:
+        torch.testing.assert_close(g0[n], g1[n], rtol=tol, atol=tol * g1[n].abs().max().item() + tol, msg=n)
+    # The outer ring of the last kernel never meets data: it gets no gradient on either path.
+    w = g0["encoder.cnn.6.weight"]
+    assert w[:, :, 0].abs().max() == 0 and w[:, :, :, -1].abs().max() == 0

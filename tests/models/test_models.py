@@ -61,10 +61,11 @@ def test_encoder_shapes(kind, side):
 
 
 @pytest.mark.parametrize("binding", ["copy", "indexed", "soft", "hard"])
-def test_fast_path_equals_reference_loss_and_gradients(binding):
+@pytest.mark.parametrize("B", [32, 128])   # B * K below / above the hidden width: lin3 applied / composed
+def test_fast_path_equals_reference_loss_and_gradients(binding, B):
     for dtype, tol in ((torch.float64, 1e-10), (torch.float32, 2e-5)):
         m, cfg = make(binding, dtype)
-        obs, a, nxt, perm = batch(cfg, dtype=dtype)
+        obs, a, nxt, perm = batch(cfg, B=B, dtype=dtype)
         out = []
         for ref in (False, True):
             m.zero_grad()

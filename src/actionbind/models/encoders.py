@@ -62,6 +62,8 @@ class Encoder(nn.Module):
         B, C, H, W = obs.shape
         k = conv.kernel_size[0]
         patches = obs.reshape(B, C, H // k, k, W // k, k).permute(0, 2, 4, 1, 3, 5)   # [B, h, w, C, k, k]
+        if torch.is_autocast_enabled(obs.device.type):          # gather and cast in one copy
+            patches = patches.to(torch.get_autocast_dtype(obs.device.type), memory_format=torch.contiguous_format)
         x = F.linear(patches.reshape(B, H // k, W // k, C * k * k), conv.weight.flatten(1), conv.bias)  # [B, h, w, 32]
         return self.cnn[1:](x.permute(0, 3, 1, 2))              # [B, K, h, w]
 

@@ -10,12 +10,14 @@ Two implementations share one set of parameters:
 
 * :meth:`TransitionGNN.reference` follows the original code: an explicit edge list, concatenated inputs,
   full MLPs and a scatter-add over receivers.
-* The fast path (:meth:`edge_aggregate`, :meth:`node_pre`, :meth:`node_out`) is mathematically the same but
+* The fast path (:meth:`node_pre`, :meth:`action_term`, :meth:`node_out`) is mathematically the same but
   (1) sums the K-1 messages *before* the edge MLP's last Linear (it is affine, so
-  ``sum_j (W h_ij + b) = W sum_j h_ij + (K-1) b``), saving a third of the edge matmuls, and (2) splits the
-  node MLP's first Linear into its
-  state, action and aggregate columns, so callers can add the action's contribution ``W_a a`` per slot
-  without re-running the rest: the key to exact hard attention in two node passes instead of K GNN passes.
+  ``sum_j (W h_ij + b) = W sum_j h_ij + (K-1) b``), saving a third of the edge matmuls; (2) for large batches
+  folds that last Linear into the aggregate columns of the node MLP's first Linear (two affine maps compose:
+  one H x H product per call instead of an H x H matmul over every slot); and (3) splits the node MLP's first
+  Linear into its state, action and aggregate columns, so callers can add the action's contribution
+  ``W_a a`` per slot without re-running the rest: the key to exact hard attention in two node passes
+  instead of K GNN passes.
 """
 
 from __future__ import annotations
@@ -40,26 +42,36 @@ class TransitionGNN(nn.Module):
         self.register_buffer("send", torch.tensor([p[1] for p in pairs], dtype=torch.long), persistent=False)
 
     # -- fast path -----------------------------------------------------------------------------------
+    def edge_hidden_sum(self, z: torch.Tensor) -> torch.Tensor:
+        """Edge MLP up to (not including) its last Linear, summed over senders: [B, K, D] -> [B, K, H]."""
+        K = self.K
+        pairs = torch.cat([z[:, self.recv], z[:, self.send]], -1)  # [B, K(K-1), 2D] receiver-major, tiny
+        h = torch.relu(self.edge[0](pairs))                      # [B, K(K-1), H]
+        h = torch.relu(self.edge[3](self.edge[2](h)))            # [B, K(K-1), H]
+        return h.unflatten(1, (K, K - 1)).sum(2)                # [B, K, H] sum over senders
+
     def edge_aggregate(self, z: torch.Tensor) -> torch.Tensor | None:
         """Summed incoming messages per slot: [B, K, D] -> [B, K, H] (None when K = 1)."""
         if self.edge is None:
             return None
-        _, _, lin2, norm, _, lin3 = self.edge
-        K = self.K
-        pairs = torch.cat([z[:, self.recv], z[:, self.send]], -1)  # [B, K(K-1), 2D] receiver-major, tiny
-        h = torch.relu(self.edge[0](pairs))                      # [B, K(K-1), H]
-        h = torch.relu(norm(lin2(h)))                           # [B, K(K-1), H]
-        h = h.unflatten(1, (K, K - 1)).sum(2)                   # [B, K, H] sum over senders
-        return F.linear(h, lin3.weight, lin3.bias * (K - 1))    # [B, K, H]
+        lin3 = self.edge[5]
+        return F.linear(self.edge_hidden_sum(z), lin3.weight, lin3.bias * (self.K - 1))  # [B, K, H]
 
-    def node_pre(self, z: torch.Tensor, agg: torch.Tensor | None) -> torch.Tensor:
-        """First node Linear without the action columns: [B, K, H]."""
+    def node_pre(self, z: torch.Tensor) -> torch.Tensor:
+        """First node Linear of ``[z, 0, agg]``, i.e. without the action columns: [B, K, D] -> [B, K, H]."""
         lin1 = self.node[0]
         D, A = self.D, self.A
         out = F.linear(z, lin1.weight[:, :D], lin1.bias)        # [B, K, H]
-        if agg is not None:
-            out = out + F.linear(agg, lin1.weight[:, D + A:])
-        return out
+        if self.edge is None:
+            return out
+        w_agg = lin1.weight[:, D + A:]                          # [H, H]
+        if z.shape[0] * self.K < self.H:                        # small batch: applying lin3 is cheaper
+            return out + F.linear(self.edge_aggregate(z), w_agg)
+        lin3 = self.edge[5]
+        with torch.autocast(z.device.type, enabled=False):      # compose in fp32, round once
+            w = w_agg @ lin3.weight                             # [H, H] composed affine map
+            b = (self.K - 1) * (w_agg @ lin3.bias)              # [H]
+        return out + F.linear(self.edge_hidden_sum(z), w, b)    # [B, K, H]
 
     def action_term(self, action: torch.Tensor) -> torch.Tensor:
         """Contribution of an action row to the first node Linear: [..., A] -> [..., H]."""
@@ -74,7 +86,7 @@ class TransitionGNN(nn.Module):
 
     def forward(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Predicted change dz for per-slot actions [B, K, A] (or one action [B, A] shared by all slots)."""
-        pre = self.node_pre(z, self.edge_aggregate(z))          # [B, K, H]
+        pre = self.node_pre(z)                                  # [B, K, H]
         act = self.action_term(action)                          # [B, K, H] or [B, H]
         return self.node_out(pre + (act if act.dim() == 3 else act[:, None]))  # [B, K, D]
 

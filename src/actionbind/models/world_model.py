@@ -72,7 +72,7 @@ class WorldModel(nn.Module):
         if reference:
             return z + self.gnn.reference(z, self.route(z, action))
         gnn, binding = self.gnn, self.cfg.binding
-        pre = gnn.node_pre(z, gnn.edge_aggregate(z))                  # [B, K, H]
+        pre = gnn.node_pre(z)                                         # [B, K, H]
         if binding == "copy":
             pre = pre + gnn.action_term(action)[:, None]               # same action row for every slot
         elif binding == "indexed":
@@ -114,7 +114,7 @@ class WorldModel(nn.Module):
             energy = torch.stack(energies, 1)                          # [B, M=K]
         else:
             gnn = self.gnn
-            pre = gnn.node_pre(z, gnn.edge_aggregate(z))               # [B, K, H]
+            pre = gnn.node_pre(z)                                      # [B, K, H]
             both = torch.cat([pre, pre + gnn.action_term(a)[:, None]])  # [2B, K, H] without / with action
             dz0, dz1 = gnn.node_out(both).split(B)                     # [B, K, D] each
             e0 = (z + dz0 - z_next).pow(2).sum(-1)                     # [B, K] slot k, action elsewhere
