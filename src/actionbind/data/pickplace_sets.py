@@ -20,18 +20,21 @@ from actionbind.errors import ActionbindError
 
 def factored_batch(crops: torch.Tensor, boxes: torch.Tensor, held: torch.Tensor, table: torch.Tensor) -> torch.Tensor:
     """uint8 crops [B, K, 2, 3, n, n], boxes int64 [B, K, 2, 4], held bool [B, K], ``coord_table`` [91, 91, n]
-    -> float32 [B, K, 14, n, n] per view [R, G, B, X, Y, -X, -Y], view A then view B."""
-    rgb = crops.float().div_(255.0)                             # [B, K, 2, 3, n, n]
+    -> float32 [B, K, 14, n, n] per view [R, G, B, X, Y, -X, -Y], view A then view B.
+
+    The result is built channels-last (a permuted view of [B, K, n, n, 14]), the layout the encoder's convs
+    run in, so the encoder needs no transposing copy."""
+    rgb = crops.permute(0, 1, 4, 5, 2, 3).float().div_(255.0)  # [B, K, n, n, 2, 3]
     x = table[boxes[..., 1], boxes[..., 3]]                     # [B, K, 2, n] along columns
     y = table[boxes[..., 0], boxes[..., 2]]                     # [B, K, 2, n] along rows
     n = x.shape[-1]
-    X = x[..., None, :].expand(*x.shape[:-1], n, n)             # [B, K, 2, n, n]
-    Y = y[..., :, None].expand(*y.shape[:-1], n, n)
-    xy = torch.stack([X, Y, -X, -Y], -3)                        # [B, K, 2, 4, n, n]
+    X = x.transpose(-1, -2)[:, :, None].expand(-1, -1, n, -1, -1)   # [B, K, n, n, 2] varies along columns
+    Y = y.transpose(-1, -2)[:, :, :, None].expand(-1, -1, -1, n, -1)  # [B, K, n, n, 2] varies along rows
+    xy = torch.stack([X, Y, -X, -Y], -1)                        # [B, K, n, n, 2, 4]
     zero = (boxes[..., 2] <= boxes[..., 0]) | held[..., None]   # [B, K, 2]
-    xy = xy.masked_fill(zero[..., None, None, None], 0.0)
-    out = torch.cat([rgb, xy], -3)                              # [B, K, 2, 7, n, n]
-    return out.flatten(2, 3)                                    # [B, K, 14, n, n]
+    xy = xy.masked_fill(zero[:, :, None, None, :, None], 0.0)
+    out = torch.cat([rgb, xy], -1)                              # [B, K, n, n, 2, 7]
+    return out.flatten(-2).permute(0, 1, 4, 2, 3)               # [B, K, 14, n, n] channels-last view
 
 
 def encode_actions(data: PickPlaceData, action_type_bit: bool = False) -> np.ndarray:
