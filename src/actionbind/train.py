@@ -91,6 +91,7 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
         check_data_fits(cfg, data.channels, data.action_dim, episodes.frames.shape[-2], cfg.train_data)
         del episodes
     N = len(data)
+    raw = cfg.model_kind == "cswm"   # grid/Atari encoders take the uint8 frames themselves
 
     # -- model, optimiser, RNG -----------------------------------------------------------------------
     seed_everything(cfg.seed)
@@ -137,7 +138,7 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
         total = torch.zeros((), dtype=torch.float64, device=device)
         for b in range(batches):
             idx = order[b * cfg.batch_size:(b + 1) * cfg.batch_size]
-            obs, action, next_obs = data.batch(idx)
+            obs, action, next_obs = data.batch(idx, raw=True) if raw else data.batch(idx)
             perm = torch.from_numpy(negatives.permutation(len(idx))).to(device)
             with autocast(device, precision):
                 loss, parts = contrastive_loss(model, obs, action, next_obs, perm, sigma=cfg.sigma,

@@ -158,3 +158,18 @@ def test_bf16_autocast_keeps_embeddings_and_loss_fp32():
     assert z.dtype == alpha.dtype == step.dtype == loss.dtype == torch.float32
     ref, _ = contrastive_loss(m, obs, a, nxt, perm)
     assert abs(loss.item() - ref.item()) < 0.05 * abs(ref.item())
+
+
+@pytest.mark.parametrize("encoder", ["small", "large"])
+def test_uint8_frames_encode_like_float_frames(encoder):
+    """The training loop hands the encoder uint8 frames; they must give the slots of frames / 255."""
+    m, cfg = make("hard", encoder=encoder)
+    g = torch.Generator().manual_seed(3)
+    frames = torch.randint(0, 256, (6, 3, 50, 50), generator=g, dtype=torch.uint8)
+    for ref in (False, True):
+        want = m.encode(frames.float() / 255, reference=ref)
+        torch.testing.assert_close(m.encode(frames, reference=ref), want, rtol=1e-5, atol=1e-6)
+    with torch.autocast("cpu", torch.bfloat16):
+        got, want = m.encode(frames), m.encode(frames.float() / 255)
+    assert got.dtype == torch.float32
+    torch.testing.assert_close(got, want, rtol=2e-2, atol=2e-2)

@@ -54,13 +54,14 @@ class FrameStore:
         self.stack = ep.frame_stack
         self.device = torch.device(device)
 
-    def obs(self, frame_index: torch.Tensor) -> torch.Tensor:
-        """Observations starting at frame indices [B] -> float [B, C*stack, H, W] in [0, 1]."""
+    def obs(self, frame_index: torch.Tensor, raw: bool = False) -> torch.Tensor:
+        """Observations starting at frame indices [B] -> float [B, C*stack, H, W] in [0, 1] (``raw``: the
+        uint8 frames, which the world models' encoders also take, converting them in their first layer)."""
         if self.stack == 1:
             x = self.frames[frame_index]
         else:
             x = torch.cat([self.frames[frame_index + s] for s in range(self.stack)], 1)
-        return x.float().div_(255.0)
+        return x if raw else x.float().div_(255.0)
 
     def obs_at(self, episode: torch.Tensor, t: int | torch.Tensor) -> torch.Tensor:
         return self.obs(episode * self.F + t)
@@ -82,9 +83,10 @@ class TransitionSet:
     def __len__(self) -> int:
         return len(self.actions)
 
-    def batch(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def batch(self, idx: torch.Tensor, raw: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(obs_t, action_t, obs_t+1) of samples [B]; ``raw``: observations as uint8 (see FrameStore.obs)."""
         f = self.base[idx]
-        return self.store.obs(f), self.actions[idx], self.store.obs(f + 1)
+        return self.store.obs(f, raw), self.actions[idx], self.store.obs(f + 1, raw)
 
 
 class PathSet:

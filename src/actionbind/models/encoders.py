@@ -54,17 +54,25 @@ class Encoder(nn.Module):
         self.patchify = kind == "small"  # stride == kernel: the first conv is a matmul over disjoint patches
 
     def extract(self, obs: torch.Tensor, reference: bool = False) -> torch.Tensor:
-        """Slot maps [B, K, h, w]. The small encoder's first conv runs as a patch matmul (same maths as the
-        Conv2d, but its backward is a plain matmul rather than a slow strided-conv kernel)."""
+        """Slot maps [B, K, h, w] of float obs in [0, 1] or uint8 obs in [0, 255]. The small encoder's first conv
+        runs as a patch matmul (same maths as the Conv2d, but its backward is a plain matmul rather than a slow
+        strided-conv kernel); uint8 patches are gathered as bytes and the 1/255 goes into the weight."""
         if reference or not self.patchify:
+            if obs.dtype == torch.uint8:
+                obs = obs.float().div_(255.0)
             return self.cnn(obs)
         conv = self.cnn[0]
         B, C, H, W = obs.shape
         k = conv.kernel_size[0]
         patches = obs.reshape(B, C, H // k, k, W // k, k).permute(0, 2, 4, 1, 3, 5)   # [B, h, w, C, k, k]
-        if torch.is_autocast_enabled(obs.device.type):          # gather and cast in one copy
-            patches = patches.to(torch.get_autocast_dtype(obs.device.type), memory_format=torch.contiguous_format)
-        x = F.linear(patches.reshape(B, H // k, W // k, C * k * k), conv.weight.flatten(1), conv.bias)  # [B, h, w, 32]
+        auto = torch.is_autocast_enabled(obs.device.type)
+        if auto or obs.dtype == torch.uint8:                    # gather and cast in one copy
+            dtype = torch.get_autocast_dtype(obs.device.type) if auto else conv.weight.dtype
+            patches = patches.to(dtype, memory_format=torch.contiguous_format)
+        weight = conv.weight.flatten(1)                         # [32, C*k*k]
+        if obs.dtype == torch.uint8:
+            weight = weight / 255.0
+        x = F.linear(patches.reshape(B, H // k, W // k, C * k * k), weight, conv.bias)  # [B, h, w, 32]
         return self.cnn[1:](x.permute(0, 3, 1, 2))              # [B, K, h, w]
 
     def forward(self, obs: torch.Tensor, reference: bool = False) -> torch.Tensor:

@@ -43,7 +43,8 @@ class WorldModel(nn.Module):
         init_conv_xavier(self)
 
     def encode(self, obs: torch.Tensor, reference: bool = False) -> torch.Tensor:
-        """obs float [B, C, H, W] in [0, 1] -> slots [B, K, D] fp32 (``reference``: plain Conv2d path)."""
+        """obs float [B, C, H, W] in [0, 1] or uint8 in [0, 255] -> slots [B, K, D] fp32 (``reference``: plain
+        Conv2d path)."""
         return self.encoder(obs, reference=reference)
 
     def attention_weights(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
