@@ -54,6 +54,9 @@ class BenchConfig:
     """Episodes of the synthetic Shapes eval set timed by the evaluation benchmark (0: skip)."""
     cubes_frames: int = 200
     """Random Cubes states rendered by both renderers (0: skip)."""
+    cubes_collect_episodes: int = 200
+    """Also time collecting this many 3D Cubes episodes (101 frames each) with the fast renderer in one worker
+    process per CPU core, start-up included (0: skip)."""
     threads: int = 0
     """torch threads (0: default)."""
     out: str = ""
@@ -182,6 +185,25 @@ def bench_eval(episodes: int, precision: str) -> dict:
     return out
 
 
+def bench_cubes_collection(episodes: int, reference_ms_per_frame: float) -> dict:
+    """Frames per second of ``actionbind collect`` on 3D Cubes (env steps, fast renderer, HDF5 writes), one
+    worker per core, against the single-process matplotlib reference's frame rate measured in the same run."""
+    import os
+
+    from actionbind.data.collect import collect_gridworld
+
+    workers = os.cpu_count() or 1
+    with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
+        info = collect_gridworld("actionbind/CubesTrain-v0", Path(d) / "cubes.h5", episodes, 1, workers=workers,
+                                 progress=False)
+        sec = time.perf_counter() - t
+    frames = episodes * (info["steps"] + 1)
+    fps = frames / sec
+    return {"episodes": episodes, "frames": frames, "workers": workers, "seconds": sec, "frames_per_s": fps,
+            "speedup_over_reference_renderer": fps * reference_ms_per_frame / 1e3}
+
+
 def run_bench(cfg: BenchConfig) -> dict:
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -210,6 +232,10 @@ def run_bench(cfg: BenchConfig) -> dict:
 
         results["cubes"] = compare_renderers(cfg.cubes_frames)
         print("cubes rendering: " + json.dumps(results["cubes"]))
+        if cfg.cubes_collect_episodes:
+            results["cubes"]["collection"] = bench_cubes_collection(cfg.cubes_collect_episodes,
+                                                                    results["cubes"]["reference_ms_per_frame"])
+            print("cubes collection: " + json.dumps(results["cubes"]["collection"]))
     if cfg.out:
         from actionbind.runs import atomic_write_text
 
