@@ -130,6 +130,11 @@ class TrainConfig:
     """Margin gamma of the negative hinge."""
     hinge_mode: Literal["per_slot", "slot_mean"] = "per_slot"
     """per_slot: hinge on each slot's distance (the paper's code, Table 1); slot_mean: hinge on the mean (C-SWM)."""
+    encode_passes: Literal["separate", "joint"] = "separate"
+    """separate: o_t and o_t+1 in two encoder passes, each with its own BatchNorm batch statistics (the papers'
+    code); joint: one pass over both, so train-mode statistics match what eval mode sees. On pick-and-place
+    data, where every episode's first state occurs only as o_t and its last only as o_t+1, separate passes let
+    the model learn the passes' systematic statistics gap, and its rollouts fail in eval mode (README)."""
     seed: int = 0
     """Training seed (weights, shuffling, negatives); the paper uses 0..19."""
     precision: Precision = "auto"
@@ -154,6 +159,8 @@ class TrainConfig:
             raise ActionbindError("epochs, batch_size and lr must be positive")
         if self.hinge_mode not in ("per_slot", "slot_mean"):
             raise ActionbindError(f"hinge_mode must be per_slot or slot_mean, got {self.hinge_mode!r}")
+        if self.encode_passes not in ("separate", "joint"):
+            raise ActionbindError(f"encode_passes must be separate or joint, got {self.encode_passes!r}")
         if self.precision not in ("auto", "fp32", "bf16", "fp16"):
             raise ActionbindError(f"precision must be auto, fp32, bf16 or fp16, got {self.precision!r}")
         if self.model_kind not in ("cswm", "fwm"):

@@ -142,7 +142,8 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
             perm = torch.from_numpy(negatives.permutation(len(idx))).to(device)
             with autocast(device, precision):
                 loss, parts = contrastive_loss(model, obs, action, next_obs, perm, sigma=cfg.sigma,
-                                               hinge=cfg.hinge, mode=cfg.hinge_mode)
+                                               hinge=cfg.hinge, mode=cfg.hinge_mode,
+                                               joint=cfg.encode_passes == "joint")
             if not torch.isfinite(loss):
                 raise ActionbindError(f"non-finite loss ({loss.item()}) at epoch {epoch} step {step} of "
                                       f"{run_dir}: lower --lr or use --precision fp32")

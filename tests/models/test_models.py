@@ -173,3 +173,19 @@ def test_uint8_frames_encode_like_float_frames(encoder):
         got, want = m.encode(frames), m.encode(frames.float() / 255)
     assert got.dtype == torch.float32
     torch.testing.assert_close(got, want, rtol=2e-2, atol=2e-2)
+
+
+def test_joint_encoding_pass_shares_batchnorm_statistics():
+    m, cfg = make("copy")
+    m.train()
+    obs, a, nxt, perm = batch(cfg)
+    nxt = nxt * 0.5                              # o_t+1 batches with other statistics than o_t batches
+    bn = m.encoder.cnn[1]
+    loss_sep, _ = contrastive_loss(m, obs, a, nxt, perm)
+    assert bn.num_batches_tracked.item() == 2    # two passes, two running-statistics updates
+    loss_joint, parts = contrastive_loss(m, obs, a, nxt, perm, joint=True)
+    assert bn.num_batches_tracked.item() == 3
+    z, z_next = m.encode(torch.cat([obs, nxt])).split(len(obs))
+    pos = m.positive_energy(z, a, z_next, energy_norm(0.5)).mean()
+    torch.testing.assert_close(parts["pos"], pos.detach())
+    assert not torch.allclose(loss_sep, loss_joint)

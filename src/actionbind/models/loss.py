@@ -32,11 +32,15 @@ def negative_hinge(z: torch.Tensor, z_neg: torch.Tensor, norm: float, hinge: flo
 
 def contrastive_loss(model: WorldModel | FactoredWorldModel, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor,
                      perm: torch.Tensor, *, sigma: float = 0.5, hinge: float = 1.0, mode: str = "per_slot",
-                     reference: bool = False) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """Loss and its parts for one batch; o_t and o_t+1 are encoded in two passes (BatchNorm statistics)."""
+                     joint: bool = False, reference: bool = False) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Loss and its parts for one batch. o_t and o_t+1 are encoded in two passes, each with its own BatchNorm
+    batch statistics, or with ``joint`` in one pass over both."""
     norm = energy_norm(sigma)
-    z = model.encode(obs, reference=reference)                  # [B, K, D]
-    z_next = model.encode(next_obs, reference=reference)        # [B, K, D]
+    if joint:
+        z, z_next = model.encode(torch.cat([obs, next_obs]), reference=reference).split(len(obs))  # [B, K, D] each
+    else:
+        z = model.encode(obs, reference=reference)              # [B, K, D]
+        z_next = model.encode(next_obs, reference=reference)    # [B, K, D]
     pos = model.positive_energy(z, action, z_next, norm, reference=reference).mean()
     neg = negative_hinge(z, z[perm], norm, hinge, mode)
     loss = pos + neg
