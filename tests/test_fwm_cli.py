@@ -45,10 +45,14 @@ def test_train_resume_eval_soft(pp_dir):
 def test_train_eval_baseline_without_simulator(pp_dir):
     d = pp_dir
     run("train", "pickplace-fwm-l1", "--train-data", "data/train.h5", "--epochs", "1", "--batch-size", "32",
-        "--run-name", "fwm", "--device", "cpu", cwd=d)
-    run("eval", "runs/fwm", "--data", "data/demos.h5", "--copies", "3", "--no-simulate", "--probe-epochs", "1",
-        "--device", "cpu", cwd=d)
+        "--run-name", "fwm", "--encode-passes", "joint", "--device", "cpu", cwd=d)
+    assert json.loads((d / "runs/fwm/config.json").read_text())["encode_passes"] == "joint"
+    p = run("eval", "runs/fwm", "--data", "data/demos.h5", "--copies", "3", "--no-simulate", "--probe-epochs", "1",
+            "--device", "cpu", cwd=d)
+    assert "one-step fit on" in p.stdout
     res = json.loads((d / "runs/fwm/eval.json").read_text())
+    chk = res["one_step_train"]
+    assert chk["transitions"] > 0 and chk["no_change_sq_error"] > 0 and np.isfinite(chk["model_sq_error"])
     task = res["tasks"]["three-towers"]
     assert not task["ranking"]["3cm"]["simulated"] and task["ranking"]["3cm"]["demos"] == 2
     assert "attention" not in task and not (d / "runs/fwm/attention-three-towers.png").exists()

@@ -156,6 +156,10 @@ def format_fwm(name: str, result: dict, preset: str = "") -> str:
         rk = "  ".join(f"{k}: H@1 {100 * v['hits@1']:.1f} MRR {100 * v['mrr']:.1f}"
                        for k, v in r.get("ranking", {}).items() if "hits@1" in v)
         lines.append(f"  {task:26s} {p['rmse']:8.2f} {p['rmse_encoded']:8.2f}  {rk}")
+    chk = result.get("one_step_train") or {}
+    if chk:
+        lines.append(f"  one-step fit on {chk['transitions']} training transitions (eval mode): squared latent error "
+                     f"{chk['model_sq_error']:.4f} vs {chk['no_change_sq_error']:.4f} for no change")
     if preset in PAPER_FIG1:
         rmse, hits = PAPER_FIG1[preset]
         lines.append(f"  {'paper (Fig. 1, zero-shot)':26s} {rmse:8.2f} {'-':>8s}  H@1 {hits:.1f}")

@@ -78,6 +78,25 @@ def rollout(model, z0: torch.Tensor, actions: torch.Tensor, device) -> tuple[tor
     return torch.stack(zs, 1).float().cpu(), alpha
 
 
+@torch.no_grad()
+def one_step_check(model, data: PickPlaceData, z: torch.Tensor, type_bit: bool, limit: int = 4096) -> dict:
+    """Eval-mode one-step fit on training transitions whose states are encoded in ``z`` [n, K, Dz]: the mean
+    squared latent error of the model's prediction against that of predicting no change. A model that fits
+    in training (train-mode BatchNorm) but not here has learned something eval mode does not reproduce."""
+    s = data["state"]
+    keep = np.flatnonzero(s + 1 < len(z))[:limit]
+    if not len(keep):
+        return {}
+    s0 = torch.from_numpy(s[keep])
+    a = model_actions(data["actions"][keep].astype(np.float64), data["action_type"][keep], type_bit)
+    dev = next(model.parameters()).device
+    pred = model.step(z[s0].to(dev), a.to(dev)).float().cpu()
+    err = (pred - z[s0 + 1]).pow(2).sum(-1).mean().item()
+    still = (z[s0] - z[s0 + 1]).pow(2).sum(-1).mean().item()
+    return {"transitions": int(len(keep)), "model_sq_error": err, "no_change_sq_error": still,
+            "ratio": err / still if still > 0 else float("nan")}
+
+
 # -- probe -------------------------------------------------------------------------------------------------
 
 def make_probe(embed_dim: int, hidden: int = 256) -> nn.Sequential:
@@ -290,9 +309,10 @@ def evaluate_fwm(run_dir: str | Path, data: Sequence[str | Path], *, probe_data:
     z_probe = encode_states(model, pstates, np.arange(n), batch)
     probe, probe_losses = train_probe(z_probe, torch.from_numpy(pdata["positions"][:n] * CM), epochs=probe_epochs,
                                       lr=probe_lr, batch=probe_batch, hidden=probe_hidden, seed=seed, device=dev)
+    check = one_step_check(model, pdata, z_probe, bit)
     del pstates, z_probe
     results: dict = {"run": str(run_dir), "probe": {"data": str(pdata.path), "states": n, "losses": probe_losses},
-                     "tasks": {}, "device": str(dev)}
+                     "one_step_train": check, "tasks": {}, "device": str(dev)}
     if save:
         runs.save_weights(probe.state_dict(), run_dir / "probe.safetensors")
 
