@@ -59,7 +59,9 @@ def _atari(game: str, binding: str) -> TrainConfig:
 
 
 def _pickplace(binding: str, layers: int) -> TrainConfig:
-    """Fig. 1 settings (spec §8): Adam 5e-5, batch 256, 200 epochs, slot-mean hinge, last-epoch weights."""
+    """Fig. 1 settings (spec §8): Adam 5e-5, batch 256, 200 epochs, slot-mean hinge, last-epoch weights, s_t and
+    s_t+1 in separate encoder passes as in the papers' code (``--encode-passes joint`` is what trains a usable
+    model on this data; see the README's pick-and-place results)."""
     return TrainConfig(train_data="data/pickplace-train.h5", model_kind="fwm",
                        fwm=FWMConfig(binding=binding, layers=layers), epochs=200, batch_size=256, lr=5e-5,
                        hinge_mode="slot_mean", select_best=False)
