@@ -134,7 +134,7 @@ class TrainConfig:
     """separate: o_t and o_t+1 in two encoder passes, each with its own BatchNorm batch statistics (the papers'
     code); joint: one pass over both, so train-mode statistics match what eval mode sees. On pick-and-place
     data, where every episode's first state occurs only as o_t and its last only as o_t+1, separate passes let
-    the model learn the passes' systematic statistics gap, and its rollouts fail in eval mode (README)."""
+    a model learn the passes' systematic statistics gap, which eval mode does not reproduce (README)."""
     seed: int = 0
     """Training seed (weights, shuffling, negatives); the paper uses 0..19."""
     precision: Precision = "auto"
