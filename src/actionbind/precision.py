@@ -53,6 +53,13 @@ def resolve_precision(requested: str, device: torch.device) -> str:
     return "bf16" if fast_bf16_cpu() else "fp32"
 
 
+def compute_dtype(x: torch.Tensor, default: torch.dtype | None = None) -> torch.dtype:
+    """The dtype matmuls on ``x``'s device run in: autocast's when it is on, else ``default`` (``x.dtype``)."""
+    if torch.is_autocast_enabled(x.device.type):
+        return torch.get_autocast_dtype(x.device.type)
+    return default or x.dtype
+
+
 def autocast(device: torch.device, precision: str):
     """Autocast context for the chosen precision (a no-op for fp32)."""
     if precision == "fp32":

@@ -11,6 +11,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from actionbind.precision import compute_dtype
+
 
 def mlp(inp: int, hidden: int, out: int) -> nn.Sequential:
     """The three-Linear block used throughout C-SWM: Linear-ReLU-Linear-LayerNorm-ReLU-Linear."""
@@ -65,10 +67,8 @@ class Encoder(nn.Module):
         B, C, H, W = obs.shape
         k = conv.kernel_size[0]
         patches = obs.reshape(B, C, H // k, k, W // k, k).permute(0, 2, 4, 1, 3, 5)   # [B, h, w, C, k, k]
-        auto = torch.is_autocast_enabled(obs.device.type)
-        if auto or obs.dtype == torch.uint8:                    # gather and cast in one copy
-            dtype = torch.get_autocast_dtype(obs.device.type) if auto else conv.weight.dtype
-            patches = patches.to(dtype, memory_format=torch.contiguous_format)
+        if torch.is_autocast_enabled(obs.device.type) or obs.dtype == torch.uint8:   # gather and cast in one copy
+            patches = patches.to(compute_dtype(obs, conv.weight.dtype), memory_format=torch.contiguous_format)
         weight = conv.weight.flatten(1)                         # [32, C*k*k]
         if obs.dtype == torch.uint8:
             weight = weight / 255.0

@@ -29,6 +29,7 @@ from torch import nn
 from actionbind.config import FWMConfig
 from actionbind.models.attention import ActionAttention
 from actionbind.models.encoders import init_conv_xavier
+from actionbind.precision import compute_dtype
 
 
 def mlp1(inp: int, hidden: int, out: int) -> nn.Sequential:
@@ -60,8 +61,7 @@ class ObjectEncoder(nn.Module):
         if reference:
             h = self.cnn(x)                                     # [B*K, 64, 1, 1]
         else:
-            dtype = torch.get_autocast_dtype(x.device.type) if torch.is_autocast_enabled(x.device.type) else x.dtype
-            h = self.cnn[:-1](x.to(dtype, memory_format=torch.channels_last))  # [B*K, 64, 3, 3] channels_last
+            h = self.cnn[:-1](x.to(compute_dtype(x), memory_format=torch.channels_last))  # [B*K, 64, 3, 3]
             k, pad = last.kernel_size[0], last.padding[0]
             if h.shape[-2:] == (k - 2 * pad, k - 2 * pad):   # one output pixel
                 w = last.weight[:, :, pad:k - pad, pad:k - pad]  # [64, 64, 3, 3] the taps that see data
