@@ -26,6 +26,7 @@ import torch
 
 from actionbind.config import FWMConfig, ModelConfig, TrainConfig
 from actionbind.models.loss import contrastive_loss
+from actionbind.models.fused import resolve_kernels, set_kernels
 from actionbind.models.fwm import FactoredWorldModel
 from actionbind.models.world_model import WorldModel
 from actionbind.precision import autocast, resolve_precision, tune_cpu_allocator
@@ -50,6 +51,8 @@ class BenchConfig:
     """Timed steps for the reference implementation."""
     precision: str = "auto"
     """Reduced precision to compare against fp32 (auto: what training would use)."""
+    kernels: str = "auto"
+    """Edge kernels of the fast C-SWM path (auto: what training would use; see ``TrainConfig.kernels``)."""
     eval_episodes: int = 10000
     """Episodes of the synthetic Shapes eval set timed by the evaluation benchmark (0: skip)."""
     cubes_frames: int = 200
@@ -76,9 +79,10 @@ def matmul_peak(dtype: torch.dtype, n: int = 2048, reps: int = 10) -> float:
 
 
 def _batch(cfg: ModelConfig, B: int):
+    """uint8 frames, as the training loop feeds the C-SWM encoders."""
     g = torch.Generator().manual_seed(0)
-    obs = torch.rand(B, cfg.in_channels, 50, 50, generator=g)
-    nxt = torch.rand(B, cfg.in_channels, 50, 50, generator=g)
+    obs = torch.randint(0, 256, (B, cfg.in_channels, 50, 50), generator=g, dtype=torch.uint8)
+    nxt = torch.randint(0, 256, (B, cfg.in_channels, 50, 50), generator=g, dtype=torch.uint8)
     a = torch.zeros(B, cfg.action_dim)
     r = torch.arange(B)
     a[r, torch.randint(0, 5, (B,), generator=g)] = 1
@@ -94,13 +98,15 @@ def _fwm_batch(cfg: FWMConfig, B: int):
             torch.rand(shape, generator=g), torch.randperm(B, generator=g))
 
 
-def time_train_step(cfg: ModelConfig | FWMConfig, B: int, precision: str, reference: bool, steps: int) -> dict:
+def time_train_step(cfg: ModelConfig | FWMConfig, B: int, precision: str, reference: bool, steps: int,
+                    kernels: str = "eager") -> dict:
     """ms per step and FLOPs per step of one configuration."""
     from torch.utils.flop_counter import FlopCounterMode
 
     torch.manual_seed(0)
     factored = isinstance(cfg, FWMConfig)
     model = FactoredWorldModel(cfg) if factored else WorldModel(cfg)
+    set_kernels(model, kernels)
     opt = torch.optim.Adam(model.parameters(), lr=5e-4, fused=not reference)
     obs, a, nxt, perm = _fwm_batch(cfg, B) if factored else _batch(cfg, B)
     dev = torch.device("cpu")
@@ -116,6 +122,9 @@ def time_train_step(cfg: ModelConfig | FWMConfig, B: int, precision: str, refere
     with FlopCounterMode(display=False) as fc:
         step()
     flops = fc.get_total_flops()
+    if kernels == "compiled":    # kernels compiled under the counting mode stay slow after it: rebuild them
+        torch._dynamo.reset()    # (from Inductor's on-disk cache)
+    step()
     step()
     t = time.perf_counter()
     for _ in range(steps):
@@ -127,36 +136,48 @@ def time_train_step(cfg: ModelConfig | FWMConfig, B: int, precision: str, refere
 
 def bench_training(cfg: BenchConfig, precision: str, peaks: dict) -> list[dict]:
     rows = []
+    compiled = resolve_kernels(cfg.kernels, torch.device("cpu"))
     for enc in cfg.encoders:
         B = cfg.batch if enc == "small" else cfg.large_batch
         for binding in cfg.models:
             if enc == "fwm" and binding not in ("copy", "soft"):
                 continue
             mcfg = FWMConfig(binding=binding) if enc == "fwm" else ModelConfig(binding=binding, encoder=enc)
-            variants = [("fast", precision, False), ("fast", "fp32", False)]
+            kern = "eager" if enc == "fwm" else compiled
+            # (path, precision, kernels): the fast path as training runs it, then its eager-kernel form, fp32,
+            # and the reference.
+            variants = [("fast", precision, kern), ("fast", precision, "eager"), ("fast", "fp32", kern)]
             if cfg.reference:
-                variants.append(("reference", "fp32", True))
-            for path, prec, ref in dict.fromkeys(variants):
-                r = time_train_step(mcfg, B, prec, ref, cfg.reference_steps if ref else cfg.steps)
-                r.update(model=binding, encoder=enc, batch=B, path=path, precision=prec,
+                variants.append(("reference", "fp32", "eager"))
+            for path, prec, k in dict.fromkeys(variants):
+                ref = path == "reference"
+                r = time_train_step(mcfg, B, prec, ref, cfg.reference_steps if ref else cfg.steps, kernels=k)
+                r.update(model=binding, encoder=enc, batch=B, path=path, precision=prec, kernels=k,
                          peak_fraction=r["flop_per_s"] / peaks[prec])
                 rows.append(r)
-                print(f"  {enc:5s} {binding:4s} {path:9s} {prec:4s} {r['ms_per_step']:9.1f} ms/step "
+                print(f"  {enc:5s} {binding:4s} {path:9s} {prec:4s} {k:8s} {r['ms_per_step']:9.1f} ms/step "
                       f"{r['transitions_per_s']:8.0f} tr/s {r['flops_per_step'] / 1e9:7.1f} GFLOP "
                       f"{r['flop_per_s'] / 1e9:7.1f} GFLOP/s ({100 * r['peak_fraction']:.0f}% of peak)", flush=True)
     return rows
 
 
 def speedups(rows: list[dict]) -> list[dict]:
-    """Throughput of each fast path over the fp32 reference of the same model and encoder."""
+    """Throughput of each fast path over the fp32 reference of the same model and encoder, and of compiled
+    kernels over eager ones at the same precision."""
     out = []
     for r in rows:
         if r["path"] != "fast":
             continue
-        ref = [x for x in rows if x["path"] == "reference" and x["model"] == r["model"] and x["encoder"] == r["encoder"]]
+        same = [x for x in rows if x["model"] == r["model"] and x["encoder"] == r["encoder"]]
+        ref = [x for x in same if x["path"] == "reference"]
+        s = {"model": r["model"], "encoder": r["encoder"], "precision": r["precision"], "kernels": r["kernels"]}
         if ref:
-            out.append({"model": r["model"], "encoder": r["encoder"], "precision": r["precision"],
-                        "speedup_over_fp32_reference": ref[0]["ms_per_step"] / r["ms_per_step"]})
+            s["speedup_over_fp32_reference"] = ref[0]["ms_per_step"] / r["ms_per_step"]
+        eager = [x for x in same if x["path"] == "fast" and x["precision"] == r["precision"] and x["kernels"] == "eager"]
+        if r["kernels"] == "compiled" and eager:
+            s["speedup_over_eager_kernels"] = eager[0]["ms_per_step"] / r["ms_per_step"]
+        if len(s) > 4:
+            out.append(s)
     return out
 
 
@@ -210,7 +231,8 @@ def run_bench(cfg: BenchConfig) -> dict:
     from actionbind.runs import run_metadata
 
     precision = resolve_precision(cfg.precision, torch.device("cpu"))
-    results: dict = {"machine": run_metadata(allocator=tune_cpu_allocator()), "precision": precision}
+    results: dict = {"machine": run_metadata(allocator=tune_cpu_allocator()), "precision": precision,
+                     "kernels": resolve_kernels(cfg.kernels, torch.device("cpu"))}
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, reduced precision: {precision}")
     peaks = {"fp32": matmul_peak(torch.float32)}
     if precision != "fp32":
@@ -222,8 +244,10 @@ def run_bench(cfg: BenchConfig) -> dict:
     results["training"] = rows
     results["speedups"] = speedups(rows)
     for s in results["speedups"]:
-        print(f"  speed-up {s['encoder']:5s} {s['model']:4s} fast {s['precision']:4s} over fp32 reference: "
-              f"{s['speedup_over_fp32_reference']:.1f}x")
+        parts = [f"{s['speedup_over_fp32_reference']:.1f}x over the fp32 reference"] if "speedup_over_fp32_reference" in s else []
+        if "speedup_over_eager_kernels" in s:
+            parts.append(f"{s['speedup_over_eager_kernels']:.2f}x over eager kernels")
+        print(f"  speed-up {s['encoder']:5s} {s['model']:4s} fast {s['precision']:4s} {s['kernels']:8s}: " + ", ".join(parts))
     if cfg.eval_episodes:
         results["eval"] = bench_eval(cfg.eval_episodes, precision)
         print("evaluation (1/5/10 steps + slot correlation): " + json.dumps(results["eval"]))

@@ -139,6 +139,10 @@ class TrainConfig:
     """Training seed (weights, shuffling, negatives); the paper uses 0..19."""
     precision: Precision = "auto"
     """auto: bf16 autocast on CPUs with AMX/AVX512-BF16, fp16 AMP on CUDA, else fp32."""
+    kernels: Literal["auto", "compiled", "eager"] = "auto"
+    """Edge-MLP kernels of the C-SWM transition GNN on CPU: compiled (fused by torch.compile; needs a C++
+    compiler), eager, or auto (compiled where a compiler works, else eager; always eager on CUDA and for the
+    factored model). Same maths either way; recorded in the run metadata."""
     device: str = "auto"
     """auto (CUDA when available, else CPU), cpu or cuda."""
     threads: int = 0

@@ -29,6 +29,7 @@ from actionbind.data.hdf5 import load_episodes
 from actionbind.data.pickplace_sets import PickPlaceTransitions
 from actionbind.errors import ActionbindError
 from actionbind.models.loss import contrastive_loss
+from actionbind.models.fused import resolve_kernels, set_kernels
 from actionbind.precision import autocast, resolve_device, resolve_precision, tune_cpu_allocator
 from actionbind import runs
 
@@ -96,6 +97,8 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
     # -- model, optimiser, RNG -----------------------------------------------------------------------
     seed_everything(cfg.seed)
     model = runs.build_model(cfg).to(device)
+    kernels = resolve_kernels(cfg.kernels, device) if cfg.model_kind == "cswm" else "eager"
+    set_kernels(model, kernels)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), eps=1e-8, fused=True)
     scaler = torch.amp.GradScaler("cuda", enabled=precision == "fp16")
     shuffle = torch.Generator().manual_seed(cfg.seed)
@@ -114,7 +117,8 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
         return run_dir
     best_state = (load_file(str(run_dir / "model.safetensors")) if start_epoch > 0
                   else {k: v.detach().clone() for k, v in model.state_dict().items()})
-    meta = runs.run_metadata(device=str(device), precision=precision, allocator=allocator, preset=preset,
+    meta = runs.run_metadata(device=str(device), precision=precision, allocator=allocator, kernels=kernels,
+                             preset=preset,
                              transitions=N, parameters=sum(p.numel() for p in model.parameters()), resumed_at_epoch=start_epoch)
     meta_path = run_dir / "metadata.json"
     if start_epoch > 0 and meta_path.exists():  # keep the first start's metadata, list the resumes

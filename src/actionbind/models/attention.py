@@ -3,6 +3,10 @@
 Keys come from each slot, the query from the action; the weights are a softmax over the K slots of the
 scaled dot products, ``alpha = softmax_k(<key(z_k), query(a)> / sqrt(512))``. Soft attention also uses a
 value MLP on the action (slot k receives ``alpha_k * value(a)``); hard attention does not.
+
+The key MLP's last Linear is folded into the query: ``<W h_k + b, q> = <h_k, W^T q> + <b, q>``, one [B, Dk] x
+[Dk, H] product per sample instead of an H x Dk matmul over every slot (exact; ``reference=True`` computes the
+keys as written).
 """
 
 from __future__ import annotations
@@ -24,10 +28,18 @@ class ActionAttention(nn.Module):
         self.value = mlp(action_dim, hidden, value_dim) if value_dim else None
         self.scale = 1.0 / math.sqrt(key_dim)
 
-    def weights(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def weights(self, z: torch.Tensor, action: torch.Tensor, reference: bool = False) -> torch.Tensor:
         """Attention over slots: z [B, K, D], action [B, A] -> alpha [B, K] fp32, rows sum to one."""
-        k = self.key(z)                                         # [B, K, Dk]
         q = self.query(action)                                  # [B, Dk]
-        with torch.autocast(z.device.type, enabled=False):     # logits and weights in fp32
-            logits = torch.einsum("bkd,bd->bk", full_precision(k), full_precision(q)) * self.scale  # [B, K]
-            return torch.softmax(logits, dim=-1)                # [B, K]
+        if reference:
+            k = self.key(z)                                     # [B, K, Dk]
+            with torch.autocast(z.device.type, enabled=False):  # logits and weights in fp32
+                logits = torch.einsum("bkd,bd->bk", full_precision(k), full_precision(q)) * self.scale  # [B, K]
+                return torch.softmax(logits, dim=-1)            # [B, K]
+        h = self.key[:-1](z)                                    # [B, K, H] key MLP before its last Linear
+        last = self.key[-1]
+        with torch.autocast(z.device.type, enabled=False):
+            qf = full_precision(q)
+            q_in = qf @ last.weight                             # [B, H]   W^T q
+            logits = torch.einsum("bkh,bh->bk", full_precision(h), q_in) + (qf @ last.bias)[:, None]  # [B, K]
+            return torch.softmax(logits * self.scale, dim=-1)   # [B, K]

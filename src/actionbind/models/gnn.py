@@ -26,7 +26,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from actionbind.models import fused
 from actionbind.models.encoders import full_precision, mlp
+from actionbind.precision import compute_dtype
 
 
 class TransitionGNN(nn.Module):
@@ -40,15 +42,32 @@ class TransitionGNN(nn.Module):
         # Edge list of the reference path, ordered by receiver (K-1 senders each).
         self.register_buffer("recv", torch.tensor([p[0] for p in pairs], dtype=torch.long), persistent=False)
         self.register_buffer("send", torch.tensor([p[1] for p in pairs], dtype=torch.long), persistent=False)
+        self.register_buffer("shift_send", fused.shift_senders(num_slots), persistent=False)
+        self.kernels = "eager"
+        """``compiled``: CPU training steps with at least ``fused.MIN_EDGES`` edges run the edge MLP through
+        :mod:`actionbind.models.fused` (set by :func:`fused.set_kernels`)."""
 
     # -- fast path -----------------------------------------------------------------------------------
     def edge_hidden_sum(self, z: torch.Tensor) -> torch.Tensor:
         """Edge MLP up to (not including) its last Linear, summed over senders: [B, K, D] -> [B, K, H]."""
         K = self.K
+        if (self.kernels == "compiled" and z.device.type == "cpu" and torch.is_grad_enabled()
+                and z.shape[0] * K * (K - 1) >= fused.MIN_EDGES):
+            return self._edge_hidden_sum_fused(z)
         pairs = torch.cat([z[:, self.recv], z[:, self.send]], -1)  # [B, K(K-1), 2D] receiver-major, tiny
         h = torch.relu(self.edge[0](pairs))                      # [B, K(K-1), H]
         h = torch.relu(self.edge[3](self.edge[2](h)))            # [B, K(K-1), H]
         return h.unflatten(1, (K, K - 1)).sum(2)                # [B, K, H] sum over senders
+
+    def _edge_hidden_sum_fused(self, z: torch.Tensor) -> torch.Tensor:
+        lin1, _, lin2, norm, _, _ = self.edge
+        D = self.D
+        with torch.autocast(z.device.type, enabled=False):     # the first Linear per slot, fp32 (tiny)
+            zf = full_precision(z)
+            P = F.linear(zf, lin1.weight[:, :D], lin1.bias)     # [B, K, H] receiver half
+            Q = F.linear(zf, lin1.weight[:, D:])                 # [B, K, H] sender half
+        return fused.EdgeHiddenSum.apply(P, Q, lin2.weight, lin2.bias, norm.weight, norm.bias, norm.eps,
+                                         compute_dtype(z, torch.float32), self.shift_send)  # [B, K, H]
 
     def edge_aggregate(self, z: torch.Tensor) -> torch.Tensor | None:
         """Summed incoming messages per slot: [B, K, D] -> [B, K, H] (None when K = 1)."""

@@ -47,14 +47,14 @@ class WorldModel(nn.Module):
         Conv2d path)."""
         return self.encoder(obs, reference=reference)
 
-    def attention_weights(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def attention_weights(self, z: torch.Tensor, action: torch.Tensor, reference: bool = False) -> torch.Tensor:
         """[B, K] attention over slots (soft and hard binding only)."""
         if self.attention is None:
             raise ValueError(f"binding {self.cfg.binding!r} has no attention")
-        return self.attention.weights(z, action)
+        return self.attention.weights(z, action, reference=reference)
 
     # -- routing -------------------------------------------------------------------------------------
-    def route(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def route(self, z: torch.Tensor, action: torch.Tensor, reference: bool = False) -> torch.Tensor:
         """Per-slot action rows [B, K, A'] as the original code builds them (inference semantics)."""
         B, K = z.shape[:2]
         binding = self.cfg.binding
@@ -62,7 +62,7 @@ class WorldModel(nn.Module):
             return action[:, None].expand(B, K, action.shape[-1])     # [B, K, A]
         if binding == "indexed":
             return action.view(B, K, 4)                                # [B, K, 4]
-        alpha = self.attention_weights(z, action)                     # [B, K]
+        alpha = self.attention_weights(z, action, reference)          # [B, K]
         if binding == "soft":
             return alpha[:, :, None] * self.attention.value(action)[:, None]  # [B, K, V]
         onehot = F.one_hot(alpha.argmax(-1), K).to(action.dtype)      # [B, K]; first index on ties
@@ -71,7 +71,7 @@ class WorldModel(nn.Module):
     def step(self, z: torch.Tensor, action: torch.Tensor, reference: bool = False) -> torch.Tensor:
         """One predicted step: z [B, K, D], action [B, A] -> z' [B, K, D] (hard: argmax slot)."""
         if reference:
-            return z + self.gnn.reference(z, self.route(z, action))
+            return z + self.gnn.reference(z, self.route(z, action, reference=True))
         gnn, binding = self.gnn, self.cfg.binding
         pre = gnn.node_pre(z)                                         # [B, K, H]
         if binding == "copy":
@@ -102,7 +102,7 @@ class WorldModel(nn.Module):
         if self.cfg.binding != "hard":
             pred = self.step(z, action, reference=reference)           # [B, K, D]
             return norm * (pred - z_next).pow(2).sum(-1).mean(-1)      # [B]
-        alpha = self.attention_weights(z, action)                      # [B, K]
+        alpha = self.attention_weights(z, action, reference)           # [B, K]
         a = action.detach()
         B, K = alpha.shape
         if reference:
