@@ -88,7 +88,9 @@ def test_bench_smoke(tmp_path):
     assert {r["path"] for r in res["training"]} == {"fast", "reference"}
     # hard attention is not a factored-model binding: fwm rows are soft only
     assert {(r["encoder"], r["model"]) for r in res["training"]} == {("small", "hard"), ("small", "soft"), ("fwm", "soft")}
-    assert len(res["speedups"]) == 6 and res["eval"]["episodes"] == 20 and "speed-up" in p.stdout
+    # compiled kernels add an eager-kernel row (and its ratio) per C-SWM model
+    assert len(res["speedups"]) == (8 if res["kernels"] == "compiled" else 6)
+    assert res["eval"]["episodes"] == 20 and "speed-up" in p.stdout
     assert res["machine"]["allocator"]
 
 

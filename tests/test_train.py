@@ -6,6 +6,7 @@ import torch
 from safetensors.torch import load_file
 
 from actionbind import train as train_mod
+from actionbind.models.fused import resolve_kernels
 from actionbind.config import ModelConfig, TrainConfig
 from actionbind.errors import ActionbindError
 from actionbind.evaluate import evaluate
@@ -25,6 +26,7 @@ def test_run_folder_contents(shapes_data, tmp_path):
     assert any((run / "tb").iterdir())
     meta = json.loads((run / "metadata.json").read_text())
     assert meta["precision"] == "fp32" and "torch" in meta["versions"] and meta["git_revision"]
+    assert meta["kernels"] == resolve_kernels("auto", torch.device("cpu"))
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert [x["epoch"] for x in lines] == [0, 1]
     # model.safetensors holds the weights of the best epoch.

@@ -64,13 +64,21 @@ def test_compiled_edge_sum_under_bf16_stays_close_to_fp32(monkeypatch):
         assert rel(a, b) < 1e-1
 
 
+def compile_everything(monkeypatch):
+    for name in ("MIN_EDGES", "MIN_MLP_ROWS", "MIN_PATCH_BATCH"):
+        monkeypatch.setattr(fused, name, 0)
+
+
 @needs_compiler
-def test_compiled_kernels_give_the_same_hard_attention_loss_and_gradients(monkeypatch):
-    monkeypatch.setattr(fused, "MIN_EDGES", 0)
+@pytest.mark.parametrize("uint8", [False, True])
+def test_compiled_kernels_give_the_same_hard_attention_loss_and_gradients(uint8, monkeypatch):
+    compile_everything(monkeypatch)
     torch.manual_seed(0)
     cfg = ModelConfig(binding="hard", hidden=64)
     model = WorldModel(cfg)
     obs, a, nxt, perm = batch(cfg, B=12)
+    if uint8:
+        obs, nxt = (obs * 255).to(torch.uint8), (nxt * 255).to(torch.uint8)
     results = []
     for kernels in ("eager", "compiled"):
         fused.set_kernels(model, kernels)
@@ -85,14 +93,48 @@ def test_compiled_kernels_give_the_same_hard_attention_loss_and_gradients(monkey
         assert torch.allclose(g0[n], g1[n], rtol=1e-4, atol=1e-7), n
 
 
+@needs_compiler
+@pytest.mark.parametrize("dtype", [torch.float32, torch.uint8])
+def test_compiled_patch_gather_matches_eager(dtype):
+    x = torch.randint(0, 256, (3, 2, 20, 30)).to(dtype)
+    ref = x.reshape(3, 2, 2, 10, 3, 10).permute(0, 2, 4, 1, 3, 5).reshape(3, 2, 3, 200).to(torch.bfloat16)
+    out = fused.patches(x, 10, torch.bfloat16)
+    assert out.shape == (3, 2, 3, 200) and out.is_contiguous()
+    assert torch.equal(out, ref)
+
+
+@needs_compiler
+@pytest.mark.parametrize("autocast", [False, True])
+def test_compiled_mlp_hidden_matches_eager(autocast, monkeypatch):
+    monkeypatch.setattr(fused, "MIN_MLP_ROWS", 0)
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(*perturbed_gnn(2, H=96).node)       # a C-SWM mlp with trained-looking LayerNorm
+    pre = torch.randn(6, 5, 96, requires_grad=True)
+    w = torch.randn(6, 5, 96)
+    out = []
+    for compiled in (False, True):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+            h = fused.mlp_hidden(net, pre, compiled, full=True)
+        assert h.dtype == torch.float32 and h.shape == (6, 5, 96)
+        grads = torch.autograd.grad((h * w).sum(), [pre] + list(net[2:4].parameters()))
+        out.append((h, grads))
+    (h0, g0), (h1, g1) = out
+    tol = 3e-2 if autocast else 1e-5
+    assert rel(h1, h0) < tol
+    for a, b in zip(g1, g0):
+        assert rel(a, b) < (1e-1 if autocast else 1e-4)
+
+
 def test_small_batches_and_inference_stay_eager(monkeypatch):
     def boom(*a, **k):
         raise AssertionError("fused path used")
     monkeypatch.setattr(fused.EdgeHiddenSum, "apply", boom)
+    monkeypatch.setattr(fused.MLPHidden, "apply", boom)
     g = perturbed_gnn(5)
     g.kernels = "compiled"
     z = torch.randn(4, 5, 2, requires_grad=True)                 # 80 edges < MIN_EDGES
     g.edge_hidden_sum(z)
+    g.node_out(torch.randn(4, 5, 64, requires_grad=True))       # 20 rows < MIN_MLP_ROWS
     monkeypatch.setattr(fused, "MIN_EDGES", 0)
     with torch.no_grad():
         g.edge_hidden_sum(z)
@@ -116,12 +158,12 @@ def test_resolve_kernels(monkeypatch):
     assert fused.resolve_kernels("auto", cpu) == "compiled"
 
 
-def test_set_kernels_reaches_the_transition_gnn():
+def test_set_kernels_reaches_every_fused_module():
     model = WorldModel(ModelConfig(binding="soft", hidden=32))
     fused.set_kernels(model, "compiled")
-    assert model.gnn.kernels == "compiled"
+    assert model.gnn.kernels == model.encoder.kernels == model.attention.kernels == "compiled"
     fused.set_kernels(model, "eager")
-    assert model.gnn.kernels == "eager"
+    assert model.gnn.kernels == model.encoder.kernels == model.attention.kernels == "eager"
 
 
 def test_shift_layout_lists_every_ordered_pair_once():

@@ -16,6 +16,7 @@ import math
 import torch
 from torch import nn
 
+from actionbind.models import fused
 from actionbind.models.encoders import full_precision, mlp
 
 
@@ -27,6 +28,8 @@ class ActionAttention(nn.Module):
         self.query = mlp(action_dim, hidden, key_dim)
         self.value = mlp(action_dim, hidden, value_dim) if value_dim else None
         self.scale = 1.0 / math.sqrt(key_dim)
+        self.kernels = "eager"
+        """``compiled``: large CPU training batches run the key MLP through :func:`fused.mlp_hidden`."""
 
     def weights(self, z: torch.Tensor, action: torch.Tensor, reference: bool = False) -> torch.Tensor:
         """Attention over slots: z [B, K, D], action [B, A] -> alpha [B, K] fp32, rows sum to one."""
@@ -36,10 +39,10 @@ class ActionAttention(nn.Module):
             with torch.autocast(z.device.type, enabled=False):  # logits and weights in fp32
                 logits = torch.einsum("bkd,bd->bk", full_precision(k), full_precision(q)) * self.scale  # [B, K]
                 return torch.softmax(logits, dim=-1)            # [B, K]
-        h = self.key[:-1](z)                                    # [B, K, H] key MLP before its last Linear
+        h = fused.mlp_hidden(self.key, self.key[0](z), self.kernels == "compiled", full=True)  # [B, K, H]
         last = self.key[-1]
         with torch.autocast(z.device.type, enabled=False):
             qf = full_precision(q)
             q_in = qf @ last.weight                             # [B, H]   W^T q
-            logits = torch.einsum("bkh,bh->bk", full_precision(h), q_in) + (qf @ last.bias)[:, None]  # [B, K]
+            logits = torch.einsum("bkh,bh->bk", h, q_in) + (qf @ last.bias)[:, None]  # [B, K]
             return torch.softmax(logits * self.scale, dim=-1)   # [B, K]

@@ -11,6 +11,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from actionbind.models import fused
 from actionbind.precision import compute_dtype
 
 
@@ -54,6 +55,9 @@ class Encoder(nn.Module):
         self.num_slots = num_slots
 
         self.patchify = kind == "small"  # stride == kernel: the first conv is a matmul over disjoint patches
+        self.kernels = "eager"
+        """``compiled``: large CPU training batches gather patches with :func:`fused.patches` and run the object
+        MLP through :func:`fused.mlp_hidden`."""
 
     def extract(self, obs: torch.Tensor, reference: bool = False) -> torch.Tensor:
         """Slot maps [B, K, h, w] of float obs in [0, 1] or uint8 obs in [0, 255]. The small encoder's first conv
@@ -66,22 +70,27 @@ class Encoder(nn.Module):
         conv = self.cnn[0]
         B, C, H, W = obs.shape
         k = conv.kernel_size[0]
-        patches = obs.reshape(B, C, H // k, k, W // k, k).permute(0, 2, 4, 1, 3, 5)   # [B, h, w, C, k, k]
-        if torch.is_autocast_enabled(obs.device.type) or obs.dtype == torch.uint8:   # gather and cast in one copy
-            patches = patches.to(compute_dtype(obs, conv.weight.dtype), memory_format=torch.contiguous_format)
+        dtype = compute_dtype(obs, conv.weight.dtype)
+        if self.kernels == "compiled" and obs.device.type == "cpu" and B >= fused.MIN_PATCH_BATCH:
+            patches = fused.patches(obs, k, dtype)              # [B, h, w, C*k*k]
+        else:
+            patches = obs.reshape(B, C, H // k, k, W // k, k).permute(0, 2, 4, 1, 3, 5)   # [B, h, w, C, k, k]
+            if torch.is_autocast_enabled(obs.device.type) or obs.dtype == torch.uint8:   # gather and cast in one copy
+                patches = patches.to(dtype, memory_format=torch.contiguous_format)
+            patches = patches.reshape(B, H // k, W // k, C * k * k)
         weight = conv.weight.flatten(1)                         # [32, C*k*k]
         if obs.dtype == torch.uint8:
             weight = weight / 255.0
-        x = F.linear(patches.reshape(B, H // k, W // k, C * k * k), weight, conv.bias)  # [B, h, w, 32]
+        x = F.linear(patches, weight, conv.bias)                # [B, h, w, 32]
         return self.cnn[1:](x.permute(0, 3, 1, 2))              # [B, K, h, w]
 
     def forward(self, obs: torch.Tensor, reference: bool = False) -> torch.Tensor:
         maps = self.extract(obs, reference)                     # [B, K, h, w]
-        h = maps.flatten(2)                                     # [B, K, h*w]
-        h = self.mlp[:-1](h)                                    # [B, K, H]
+        pre = self.mlp[0](maps.flatten(2))                      # [B, K, H]
+        h = fused.mlp_hidden(self.mlp, pre, self.kernels == "compiled", full=True)  # [B, K, H] fp32
         last = self.mlp[-1]
         with torch.autocast(h.device.type, enabled=False):
-            return F.linear(full_precision(h), last.weight, last.bias)  # [B, K, D] fp32
+            return F.linear(h, last.weight, last.bias)          # [B, K, D] fp32
 
 
 def full_precision(x: torch.Tensor) -> torch.Tensor:

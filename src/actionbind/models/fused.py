@@ -5,7 +5,8 @@ The edge MLP runs on all K(K-1) ordered slot pairs: at batch 1024 and K = 5 its 
 step (pair construction, ReLU, LayerNorm, the sum over senders and each of their backwards) as its own pass
 over such a tensor, and on a 2-core CPU those passes cost twice the matmuls. :class:`EdgeHiddenSum` keeps the
 three big matmuls (forward, input gradient, weight gradient) in oneDNN and fuses everything else into a few
-Inductor-generated C++ kernels, each reading the big tensors about once:
+Inductor-generated C++ kernels, each reading the big tensors about once (a further kernel, :func:`patches`,
+gathers the small encoder's image patches):
 
 * forward:  ``h1 = relu(P_i + Q_j)`` (P, Q: the first Linear's receiver and sender halves per slot), then after
   the matmul ``u = h1 W2^T + b2``: LayerNorm + ReLU + sum over senders;
@@ -31,10 +32,15 @@ import warnings
 import torch
 
 from actionbind.errors import ActionbindError
+from actionbind.precision import compute_dtype
 
 
 MIN_EDGES = 8192
 """Batches with fewer edges (B * K * (K - 1)) stay eager: little to gain, and every new shape compiles."""
+MIN_MLP_ROWS = 2048
+"""Smaller inputs run :func:`mlp_hidden` eagerly."""
+MIN_PATCH_BATCH = 256
+"""Smaller batches gather the small encoder's patches eagerly (same reason)."""
 
 
 # -- the kernels (plain functions: torch.compile fuses each into one or two loops) ------------------
@@ -85,9 +91,40 @@ def _pairs_backward(dh1: torch.Tensor, h1: torch.Tensor):
     return dP, dQ
 
 
+def _patches(obs: torch.Tensor, k: int, dtype: torch.dtype) -> torch.Tensor:
+    """Disjoint k x k patches of images [B, C, H, W] (uint8 or float) -> [B, H/k, W/k, C*k*k] in ``dtype``."""
+    B, C, H, W = obs.shape
+    p = obs.reshape(B, C, H // k, k, W // k, k).permute(0, 2, 4, 1, 3, 5).to(dtype)  # [B, h, w, C, k, k]
+    return p.contiguous().reshape(B, H // k, W // k, C * k * k)
+
+
+def patches(obs: torch.Tensor, k: int, dtype: torch.dtype) -> torch.Tensor:
+    """:func:`_patches` as one compiled gather-and-cast kernel (~3x faster than eager's strided copy here)."""
+    return _compiled("patches")(obs, k, dtype)
+
+
+def _ln_relu_forward(u: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor, eps: float, out_dtype: torch.dtype):
+    """u [N, H] -> (relu(LN(u)) [N, H] in ``out_dtype``, mean, rstd [N, 1] fp32)."""
+    uf = u.float()
+    mean = uf.mean(-1, keepdim=True)
+    rstd = torch.rsqrt((uf - mean).square().mean(-1, keepdim=True) + eps)
+    return torch.relu((uf - mean) * rstd * gamma + beta).to(out_dtype), mean, rstd
+
+
+def _ln_relu_backward(g: torch.Tensor, u: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor, gamma: torch.Tensor,
+                      beta: torch.Tensor):
+    """Gradient of u from g = d relu(LN(u)) [N, H], with the masked g and g * xhat whose column sums are the
+    LayerNorm's parameter gradients (all in u.dtype)."""
+    xhat = (u.float() - mean) * rstd
+    dy = torch.where(xhat * gamma + beta > 0, g.float(), 0.0)
+    dx = dy * gamma
+    du = rstd * (dx - dx.mean(-1, keepdim=True) - xhat * (dx * xhat).mean(-1, keepdim=True))
+    return du.to(u.dtype), dy.to(u.dtype), (dy * xhat).to(u.dtype)
+
+
 @functools.cache
 def _compiled(name: str):
-    fn = {"pairs_forward": _pairs_forward, "norm_forward": _norm_forward, "norm_backward": _norm_backward,
+    fn = {"patches": _patches, "ln_relu_forward": _ln_relu_forward, "ln_relu_backward": _ln_relu_backward, "pairs_forward": _pairs_forward, "norm_forward": _norm_forward, "norm_backward": _norm_backward,
           "pairs_backward": _pairs_backward, "masked_xhat_sum": _masked_xhat_sum, "active_count": _active_count}[name]
     return torch.compile(fn, dynamic=False)
 
@@ -122,9 +159,9 @@ def resolve_kernels(requested: str, device: torch.device) -> str:
 
 
 def set_kernels(model: torch.nn.Module, kernels: str) -> None:
-    """Switch every transition GNN inside ``model`` to ``compiled`` or ``eager`` edge kernels."""
+    """Switch every transition GNN and encoder inside ``model`` to ``compiled`` or ``eager`` kernels."""
     for m in model.modules():
-        if hasattr(m, "shift_send"):
+        if hasattr(m, "kernels"):
             m.kernels = kernels
 
 
@@ -160,3 +197,42 @@ class EdgeHiddenSum(torch.autograd.Function):
         dh1 = (du @ w2c).view(B, S, K, H)
         dP, dQ = _compiled("pairs_backward")(dh1, h1)            # [B, K, H] each
         return dP, dQ, d_w2, d_b2, d_gamma, d_beta, None, None, None
+
+
+class MLPHidden(torch.autograd.Function):
+    """relu(LN(relu(pre) W2^T + b2)) for pre [N, H]: the hidden part of a C-SWM MLP after its first Linear."""
+
+    @staticmethod
+    def forward(ctx, pre, w2, b2, gamma, beta, eps, dtype, out_dtype):
+        w2c = w2.to(dtype)
+        h1 = torch.relu(pre.to(dtype))                           # [N, H]
+        u = torch.addmm(b2.to(dtype), h1, w2c.t())               # [N, H]
+        out, mean, rstd = _compiled("ln_relu_forward")(u, gamma, beta, eps, out_dtype)
+        ctx.save_for_backward(h1, u, mean, rstd, w2c, gamma, beta)
+        ctx.pre_dtype = pre.dtype
+        return out
+
+    @staticmethod
+    def backward(ctx, g):
+        h1, u, mean, rstd, w2c, gamma, beta = ctx.saved_tensors
+        du, dy, dyx = _compiled("ln_relu_backward")(g.contiguous(), u, mean, rstd, gamma, beta)  # [N, H] each
+        d_w2 = (du.t() @ h1).float()                             # [H, H]
+        dh1 = du @ w2c                                           # [N, H]
+        d_pre = torch.ops.aten.threshold_backward(dh1, h1, 0).to(ctx.pre_dtype)
+        return (d_pre, d_w2, du.sum(0).float(), dyx.sum(0).float(), dy.sum(0).float(), None, None, None)
+
+
+def mlp_hidden(mlp: torch.nn.Sequential, pre: torch.Tensor, compiled: bool, full: bool = False) -> torch.Tensor:
+    """``relu(LN(lin2(relu(pre))))`` of a C-SWM :func:`~actionbind.models.encoders.mlp` from its first Linear's
+    output pre [..., H] -> [..., H] in the compute dtype (``full``: upcast bf16/fp16 to fp32). ``compiled``: large
+    CPU training inputs go through :class:`MLPHidden`; otherwise (and as its reference) the eager modules run."""
+    _, _, lin2, norm, _, _ = mlp
+    rows = pre.numel() // pre.shape[-1]
+    if compiled and pre.device.type == "cpu" and torch.is_grad_enabled() and rows >= MIN_MLP_ROWS:
+        dtype = compute_dtype(pre, pre.dtype)
+        out_dtype = torch.float32 if full and dtype in (torch.bfloat16, torch.float16) else dtype
+        out = MLPHidden.apply(pre.reshape(rows, -1), lin2.weight, lin2.bias, norm.weight, norm.bias, norm.eps,
+                              dtype, out_dtype)
+        return out.view(*pre.shape[:-1], -1)
+    h = torch.relu(norm(lin2(torch.relu(pre))))                  # [..., H]
+    return h.float() if full and h.dtype in (torch.bfloat16, torch.float16) else h

@@ -45,7 +45,8 @@ class TransitionGNN(nn.Module):
         self.register_buffer("shift_send", fused.shift_senders(num_slots), persistent=False)
         self.kernels = "eager"
         """``compiled``: CPU training steps with at least ``fused.MIN_EDGES`` edges run the edge MLP through
-        :mod:`actionbind.models.fused` (set by :func:`fused.set_kernels`)."""
+        :mod:`actionbind.models.fused`, large node batches :func:`fused.mlp_hidden` (see
+        :func:`fused.set_kernels`)."""
 
     # -- fast path -----------------------------------------------------------------------------------
     def edge_hidden_sum(self, z: torch.Tensor) -> torch.Tensor:
@@ -98,10 +99,10 @@ class TransitionGNN(nn.Module):
 
     def node_out(self, pre: torch.Tensor) -> torch.Tensor:
         """Rest of the node MLP from the first Linear's pre-activation: [..., H] -> [..., D] fp32."""
-        _, _, lin2, norm, _, lin3 = self.node
-        h = torch.relu(norm(lin2(torch.relu(pre))))              # [..., H]
+        h = fused.mlp_hidden(self.node, pre, self.kernels == "compiled", full=True)  # [..., H] fp32
+        lin3 = self.node[5]
         with torch.autocast(h.device.type, enabled=False):
-            return F.linear(full_precision(h), lin3.weight, lin3.bias)  # [..., D] fp32
+            return F.linear(h, lin3.weight, lin3.bias)          # [..., D] fp32
 
     def forward(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Predicted change dz for per-slot actions [B, K, A] (or one action [B, A] shared by all slots)."""
