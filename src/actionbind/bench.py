@@ -7,7 +7,11 @@ Everything is measured side by side in one process on this machine:
   Adam), transitions per second, matmul+conv FLOPs per step (``torch.utils.flop_counter``), achieved FLOP/s
   and its fraction of the peak of the same precision;
 * the reference implementation (the original code's structure: edge list + scatter-add, K full GNN passes
-  for hard attention, fp32, unfused Adam) against the fast path in fp32 and in the automatic precision;
+  for hard attention, fp32, unfused Adam) against the fast path in fp32 and in the automatic precision, and
+  (with compiled kernels) against the same fast path with eager kernels. The variants of one model run in
+  alternation, step by step, and the median step is reported: the host's speed drifts by tens of percent over
+  minutes, and alternation exposes every variant to the same drift. The matmul peak is measured before and after
+  the training steps and the faster measurement is used;
 * evaluation of a 10000-episode Shapes eval set at 1/5/10 steps plus slot correlation;
 * Cubes frames per second, fast renderer against the matplotlib reference, with their pixel difference.
 
@@ -17,8 +21,10 @@ This is a benchmark, not a test: numbers depend on the machine and on what else 
 from __future__ import annotations
 
 import json
+import statistics
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,16 +49,17 @@ class BenchConfig:
     """Batch size for the small encoder (the paper's 1024)."""
     large_batch: int = 256
     """Batch size for the large encoder and the factored model (Fig. 1: 256)."""
-    steps: int = 5
-    """Timed training steps per measurement (after 2 warm-up steps)."""
+    steps: int = 9
+    """Timed training steps per fast variant (after 2 warm-up steps; the median is reported)."""
     reference: bool = True
     """Also time the reference implementation (slow: seconds per step)."""
-    reference_steps: int = 2
-    """Timed steps for the reference implementation."""
+    reference_steps: int = 3
+    """Timed steps for the reference implementation (interleaved with the first fast ones)."""
     precision: str = "auto"
     """Reduced precision to compare against fp32 (auto: what training would use)."""
     kernels: str = "auto"
-    """Edge kernels of the fast C-SWM path (auto: what training would use; see ``TrainConfig.kernels``)."""
+    """CPU kernels of the fast C-SWM path (auto: what training would use; see ``TrainConfig.kernels``). With
+    compiled kernels each C-SWM model is also timed with eager ones, side by side."""
     eval_episodes: int = 10000
     """Episodes of the synthetic Shapes eval set timed by the evaluation benchmark (0: skip)."""
     cubes_frames: int = 200
@@ -98,9 +105,9 @@ def _fwm_batch(cfg: FWMConfig, B: int):
             torch.rand(shape, generator=g), torch.randperm(B, generator=g))
 
 
-def time_train_step(cfg: ModelConfig | FWMConfig, B: int, precision: str, reference: bool, steps: int,
-                    kernels: str = "eager") -> dict:
-    """ms per step and FLOPs per step of one configuration."""
+def train_step_closure(cfg: ModelConfig | FWMConfig, B: int, precision: str, reference: bool,
+                       kernels: str = "eager") -> tuple[Callable[[], None], int]:
+    """One configuration's training step (forward, backward, Adam) as a closure, and its FLOPs per step."""
     from torch.utils.flop_counter import FlopCounterMode
 
     torch.manual_seed(0)
@@ -121,20 +128,27 @@ def time_train_step(cfg: ModelConfig | FWMConfig, B: int, precision: str, refere
 
     with FlopCounterMode(display=False) as fc:
         step()
-    flops = fc.get_total_flops()
-    if kernels == "compiled":    # kernels compiled under the counting mode stay slow after it: rebuild them
-        torch._dynamo.reset()    # (from Inductor's on-disk cache)
-    step()
-    step()
-    t = time.perf_counter()
-    for _ in range(steps):
-        step()
-    sec = (time.perf_counter() - t) / steps
-    return {"ms_per_step": 1000 * sec, "transitions_per_s": B / sec, "flops_per_step": flops,
-            "flop_per_s": flops / sec}
+    return step, fc.get_total_flops()
 
 
-def bench_training(cfg: BenchConfig, precision: str, peaks: dict) -> list[dict]:
+def time_interleaved(steps: dict[str, Callable[[], None]], rounds: dict[str, int]) -> dict[str, float]:
+    """Median seconds per call of each closure, timed in alternation (round r calls every closure still due):
+    the host's speed drifts over seconds to minutes here, and alternation exposes every variant to the same drift."""
+    torch._dynamo.reset()        # kernels compiled under FlopCounterMode stay slow after it: rebuild them (cached)
+    for f in steps.values():     # warm-up: compilation, oneDNN primitives, allocator
+        f()
+        f()
+    times: dict[str, list[float]] = {k: [] for k in steps}
+    for r in range(max(rounds.values())):
+        for k, f in steps.items():
+            if r < rounds[k]:
+                t = time.perf_counter()
+                f()
+                times[k].append(time.perf_counter() - t)
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
+def bench_training(cfg: BenchConfig, precision: str) -> list[dict]:
     rows = []
     compiled = resolve_kernels(cfg.kernels, torch.device("cpu"))
     for enc in cfg.encoders:
@@ -145,19 +159,25 @@ def bench_training(cfg: BenchConfig, precision: str, peaks: dict) -> list[dict]:
             mcfg = FWMConfig(binding=binding) if enc == "fwm" else ModelConfig(binding=binding, encoder=enc)
             kern = "eager" if enc == "fwm" else compiled
             # (path, precision, kernels): the fast path as training runs it, then its eager-kernel form, fp32,
-            # and the reference.
+            # and the reference; all timed in alternation.
             variants = [("fast", precision, kern), ("fast", precision, "eager"), ("fast", "fp32", kern)]
             if cfg.reference:
                 variants.append(("reference", "fp32", "eager"))
-            for path, prec, k in dict.fromkeys(variants):
-                ref = path == "reference"
-                r = time_train_step(mcfg, B, prec, ref, cfg.reference_steps if ref else cfg.steps, kernels=k)
-                r.update(model=binding, encoder=enc, batch=B, path=path, precision=prec, kernels=k,
-                         peak_fraction=r["flop_per_s"] / peaks[prec])
+            variants = list(dict.fromkeys(variants))
+            closures, flops = {}, {}
+            for v in variants:
+                closures[v], flops[v] = train_step_closure(mcfg, B, v[1], v[0] == "reference", v[2])
+            secs = time_interleaved(closures, {v: cfg.reference_steps if v[0] == "reference" else cfg.steps
+                                               for v in variants})
+            for (path, prec, k) in variants:
+                sec = secs[(path, prec, k)]
+                r = {"ms_per_step": 1000 * sec, "transitions_per_s": B / sec, "flops_per_step": flops[(path, prec, k)],
+                     "flop_per_s": flops[(path, prec, k)] / sec}
+                r.update(model=binding, encoder=enc, batch=B, path=path, precision=prec, kernels=k)
                 rows.append(r)
                 print(f"  {enc:5s} {binding:4s} {path:9s} {prec:4s} {k:8s} {r['ms_per_step']:9.1f} ms/step "
                       f"{r['transitions_per_s']:8.0f} tr/s {r['flops_per_step'] / 1e9:7.1f} GFLOP "
-                      f"{r['flop_per_s'] / 1e9:7.1f} GFLOP/s ({100 * r['peak_fraction']:.0f}% of peak)", flush=True)
+                      f"{r['flop_per_s'] / 1e9:7.1f} GFLOP/s", flush=True)
     return rows
 
 
@@ -234,13 +254,23 @@ def run_bench(cfg: BenchConfig) -> dict:
     results: dict = {"machine": run_metadata(allocator=tune_cpu_allocator()), "precision": precision,
                      "kernels": resolve_kernels(cfg.kernels, torch.device("cpu"))}
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, reduced precision: {precision}")
-    peaks = {"fp32": matmul_peak(torch.float32)}
-    if precision != "fp32":
-        peaks[precision] = matmul_peak(torch.bfloat16 if precision == "bf16" else torch.float16)
-    results["matmul_peak_flop_per_s"] = peaks
-    print("matmul peak: " + ", ".join(f"{k} {v / 1e9:.0f} GFLOP/s" for k, v in peaks.items()))
-    print("training steps:")
-    rows = bench_training(cfg, precision, peaks)
+    def peaks() -> dict[str, float]:
+        out = {"fp32": matmul_peak(torch.float32)}
+        if precision != "fp32":
+            out[precision] = matmul_peak(torch.bfloat16 if precision == "bf16" else torch.float16)
+        print("matmul peak: " + ", ".join(f"{k} {v / 1e9:.0f} GFLOP/s" for k, v in out.items()))
+        return out
+
+    before = peaks()
+    print("training steps (median of interleaved steps):")
+    rows = bench_training(cfg, precision)
+    after = peaks()
+    # The host's speed drifts: the fraction of peak uses the faster of the two peak measurements.
+    peak = {k: max(before[k], after[k]) for k in before}
+    results["matmul_peak_flop_per_s"] = peak
+    results["matmul_peak_measurements"] = {"before": before, "after": after}
+    for r in rows:
+        r["peak_fraction"] = r["flop_per_s"] / peak[r["precision"]]
     results["training"] = rows
     results["speedups"] = speedups(rows)
     for s in results["speedups"]:
@@ -248,6 +278,9 @@ def run_bench(cfg: BenchConfig) -> dict:
         if "speedup_over_eager_kernels" in s:
             parts.append(f"{s['speedup_over_eager_kernels']:.2f}x over eager kernels")
         print(f"  speed-up {s['encoder']:5s} {s['model']:4s} fast {s['precision']:4s} {s['kernels']:8s}: " + ", ".join(parts))
+    for r in rows:
+        print(f"  {r['encoder']:5s} {r['model']:4s} {r['path']:9s} {r['precision']:4s} {r['kernels']:8s}: "
+              f"{100 * r['peak_fraction']:.0f}% of the {r['precision']} matmul peak")
     if cfg.eval_episodes:
         results["eval"] = bench_eval(cfg.eval_episodes, precision)
         print("evaluation (1/5/10 steps + slot correlation): " + json.dumps(results["eval"]))

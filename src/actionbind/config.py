@@ -140,9 +140,10 @@ class TrainConfig:
     precision: Precision = "auto"
     """auto: bf16 autocast on CPUs with AMX/AVX512-BF16, fp16 AMP on CUDA, else fp32."""
     kernels: Literal["auto", "compiled", "eager"] = "auto"
-    """Edge-MLP kernels of the C-SWM transition GNN on CPU: compiled (fused by torch.compile; needs a C++
-    compiler), eager, or auto (compiled where a compiler works, else eager; always eager on CUDA and for the
-    factored model). Same maths either way; recorded in the run metadata."""
+    """CPU kernels of C-SWM training steps: compiled (the edge MLP, the MLPs' hidden blocks and the patch gather
+    fused by torch.compile for large batches; needs a C++ compiler), eager, or auto (compiled where a compiler
+    works, else eager; always eager on CUDA and for the factored model). Same maths either way; recorded in the
+    run metadata."""
     device: str = "auto"
     """auto (CUDA when available, else CPU), cpu or cuda."""
     threads: int = 0
