@@ -44,6 +44,23 @@ MIN_PATCH_BATCH = 256
 
 
 # -- the kernels (plain functions: torch.compile fuses each into one or two loops) ------------------
+def _ln_stats(uf: torch.Tensor, eps: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-row mean and 1/std [..., 1] of fp32 rows [..., H] (LayerNorm's biased variance)."""
+    mean = uf.mean(-1, keepdim=True)
+    return mean, torch.rsqrt((uf - mean).square().mean(-1, keepdim=True) + eps)
+
+
+def _xhat_mask(u: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor):
+    """Normalised rows xhat (fp32) and where the ReLU after the LayerNorm lets the gradient through."""
+    xhat = (u.float() - mean) * rstd
+    return xhat, xhat * gamma + beta > 0
+
+
+def _ln_input_grad(dx: torch.Tensor, xhat: torch.Tensor, rstd: torch.Tensor) -> torch.Tensor:
+    """LayerNorm's input gradient from dx = d(output) * gamma."""
+    return rstd * (dx - dx.mean(-1, keepdim=True) - xhat * (dx * xhat).mean(-1, keepdim=True))
+
+
 def _pairs_forward(P: torch.Tensor, Q: torch.Tensor, send: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
     """P, Q [B, K, H] fp32 -> h1 = relu(P_recv + Q_send) [B, S, K, H] in ``dtype``."""
     B, K, H = P.shape
@@ -53,34 +70,30 @@ def _pairs_forward(P: torch.Tensor, Q: torch.Tensor, send: torch.Tensor, dtype: 
 def _norm_forward(u: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor, eps: float):
     """u [B, S, K, H] -> (sum_s relu(LN(u)) [B, K, H] in u.dtype, mean, rstd [B, S, K, 1] fp32)."""
     uf = u.float()
-    mean = uf.mean(-1, keepdim=True)
-    rstd = torch.rsqrt((uf - mean).square().mean(-1, keepdim=True) + eps)
-    y = (uf - mean) * rstd * gamma + beta
-    return torch.relu(y).sum(1).to(u.dtype), mean, rstd
+    mean, rstd = _ln_stats(uf, eps)
+    return torch.relu((uf - mean) * rstd * gamma + beta).sum(1).to(u.dtype), mean, rstd
 
 
 def _masked_xhat_sum(u: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor, gamma: torch.Tensor,
                      beta: torch.Tensor) -> torch.Tensor:
     """sum_s [LN(u) > 0] * xhat [B, K, H] fp32: the per-slot part of the LayerNorm weight's gradient."""
-    xhat = (u.float() - mean) * rstd
-    return torch.where(xhat * gamma + beta > 0, xhat, 0.0).sum(1)
+    xhat, mask = _xhat_mask(u, mean, rstd, gamma, beta)
+    return torch.where(mask, xhat, 0.0).sum(1)
 
 
 def _active_count(u: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor, gamma: torch.Tensor,
                   beta: torch.Tensor) -> torch.Tensor:
     """sum_s [LN(u) > 0] [B, K, H] fp32: the per-slot part of the LayerNorm bias's gradient. (A kernel of its
     own: Inductor's CPU code for two such sums in one kernel was ~50x slower here.)"""
-    xhat = (u.float() - mean) * rstd
-    return torch.where(xhat * gamma + beta > 0, 1.0, 0.0).sum(1)
+    _, mask = _xhat_mask(u, mean, rstd, gamma, beta)
+    return torch.where(mask, 1.0, 0.0).sum(1)
 
 
 def _norm_backward(g: torch.Tensor, u: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor, gamma: torch.Tensor,
                    beta: torch.Tensor) -> torch.Tensor:
     """Gradient of u from g = d sum_s relu(LN(u)), already broadcast to [B, S, K, H] (contiguous)."""
-    xhat = (u.float() - mean) * rstd
-    dx = torch.where(xhat * gamma + beta > 0, g.float(), 0.0) * gamma
-    du = rstd * (dx - dx.mean(-1, keepdim=True) - xhat * (dx * xhat).mean(-1, keepdim=True))
-    return du.to(u.dtype)
+    xhat, mask = _xhat_mask(u, mean, rstd, gamma, beta)
+    return _ln_input_grad(torch.where(mask, g.float(), 0.0) * gamma, xhat, rstd).to(u.dtype)
 
 
 def _pairs_backward(dh1: torch.Tensor, h1: torch.Tensor):
@@ -91,23 +104,10 @@ def _pairs_backward(dh1: torch.Tensor, h1: torch.Tensor):
     return dP, dQ
 
 
-def _patches(obs: torch.Tensor, k: int, dtype: torch.dtype) -> torch.Tensor:
-    """Disjoint k x k patches of images [B, C, H, W] (uint8 or float) -> [B, H/k, W/k, C*k*k] in ``dtype``."""
-    B, C, H, W = obs.shape
-    p = obs.reshape(B, C, H // k, k, W // k, k).permute(0, 2, 4, 1, 3, 5).to(dtype)  # [B, h, w, C, k, k]
-    return p.contiguous().reshape(B, H // k, W // k, C * k * k)
-
-
-def patches(obs: torch.Tensor, k: int, dtype: torch.dtype) -> torch.Tensor:
-    """:func:`_patches` as one compiled gather-and-cast kernel (~3x faster than eager's strided copy here)."""
-    return _compiled("patches")(obs, k, dtype)
-
-
 def _ln_relu_forward(u: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor, eps: float, out_dtype: torch.dtype):
     """u [N, H] -> (relu(LN(u)) [N, H] in ``out_dtype``, mean, rstd [N, 1] fp32)."""
     uf = u.float()
-    mean = uf.mean(-1, keepdim=True)
-    rstd = torch.rsqrt((uf - mean).square().mean(-1, keepdim=True) + eps)
+    mean, rstd = _ln_stats(uf, eps)
     return torch.relu((uf - mean) * rstd * gamma + beta).to(out_dtype), mean, rstd
 
 
@@ -115,18 +115,31 @@ def _ln_relu_backward(g: torch.Tensor, u: torch.Tensor, mean: torch.Tensor, rstd
                       beta: torch.Tensor):
     """Gradient of u from g = d relu(LN(u)) [N, H], with the masked g and g * xhat whose column sums are the
     LayerNorm's parameter gradients (all in u.dtype)."""
-    xhat = (u.float() - mean) * rstd
-    dy = torch.where(xhat * gamma + beta > 0, g.float(), 0.0)
-    dx = dy * gamma
-    du = rstd * (dx - dx.mean(-1, keepdim=True) - xhat * (dx * xhat).mean(-1, keepdim=True))
-    return du.to(u.dtype), dy.to(u.dtype), (dy * xhat).to(u.dtype)
+    xhat, mask = _xhat_mask(u, mean, rstd, gamma, beta)
+    dy = torch.where(mask, g.float(), 0.0)
+    return _ln_input_grad(dy * gamma, xhat, rstd).to(u.dtype), dy.to(u.dtype), (dy * xhat).to(u.dtype)
+
+
+def _patches(obs: torch.Tensor, k: int, dtype: torch.dtype) -> torch.Tensor:
+    """Disjoint k x k patches of images [B, C, H, W] (uint8 or float) -> [B, H/k, W/k, C*k*k] in ``dtype``."""
+    B, C, H, W = obs.shape
+    p = obs.reshape(B, C, H // k, k, W // k, k).permute(0, 2, 4, 1, 3, 5).to(dtype)  # [B, h, w, C, k, k]
+    return p.contiguous().reshape(B, H // k, W // k, C * k * k)
+
+
+_KERNELS = {f.__name__[1:]: f for f in (_pairs_forward, _norm_forward, _masked_xhat_sum, _active_count,
+                                        _norm_backward, _pairs_backward, _ln_relu_forward, _ln_relu_backward,
+                                        _patches)}
 
 
 @functools.cache
 def _compiled(name: str):
-    fn = {"patches": _patches, "ln_relu_forward": _ln_relu_forward, "ln_relu_backward": _ln_relu_backward, "pairs_forward": _pairs_forward, "norm_forward": _norm_forward, "norm_backward": _norm_backward,
-          "pairs_backward": _pairs_backward, "masked_xhat_sum": _masked_xhat_sum, "active_count": _active_count}[name]
-    return torch.compile(fn, dynamic=False)
+    return torch.compile(_KERNELS[name], dynamic=False)
+
+
+def patches(obs: torch.Tensor, k: int, dtype: torch.dtype) -> torch.Tensor:
+    """:func:`_patches` as one compiled gather-and-cast kernel (~3x faster than eager's strided copy here)."""
+    return _compiled("patches")(obs, k, dtype)
 
 
 @functools.cache
