@@ -6,7 +6,7 @@ import torch
 from safetensors.torch import load_file
 
 from actionbind import train as train_mod
-from actionbind.models.fused import resolve_kernels
+from actionbind.models import fused
 from actionbind.config import ModelConfig, TrainConfig
 from actionbind.errors import ActionbindError
 from actionbind.evaluate import evaluate
@@ -26,7 +26,7 @@ def test_run_folder_contents(shapes_data, tmp_path):
     assert any((run / "tb").iterdir())
     meta = json.loads((run / "metadata.json").read_text())
     assert meta["precision"] == "fp32" and "torch" in meta["versions"] and meta["git_revision"]
-    assert meta["kernels"] == resolve_kernels("auto", torch.device("cpu"))
+    assert meta["kernels"] == "eager"        # auto: batch 128 reaches no compiled kernel's threshold
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert [x["epoch"] for x in lines] == [0, 1]
     # model.safetensors holds the weights of the best epoch.
@@ -114,3 +114,15 @@ def test_evaluate_results_and_embeddings(shapes_data, tmp_path):
     emb = np.load(tmp_path / "emb.npz")
     assert emb["z_all"].shape == (40, 11, 5, 2) and emb["pred_10"].shape == (40, 5, 2)
     assert (run / "eval.json").exists()
+
+
+def test_requested_compiled_kernels_are_recorded(shapes_data, tmp_path):
+    if not fused.compiled_kernels_available():
+        pytest.skip("torch.compile cannot build CPU kernels on this machine")
+    run = train_mod.train(tiny_cfg(shapes_data[0], tmp_path, run_name="k", epochs=1, kernels="compiled"),
+                          preset="shapes-hard", progress=False)
+    assert json.loads((run / "metadata.json").read_text())["kernels"] == "compiled"
+
+
+def test_auto_kernels_engage_only_for_large_batches():
+    assert not fused.engages(128, 5) and fused.engages(1024, 5) and fused.engages(256, 1)

@@ -142,7 +142,8 @@ class TrainConfig:
     kernels: Literal["auto", "compiled", "eager"] = "auto"
     """CPU kernels of C-SWM training steps: compiled (the edge MLP, the MLPs' hidden blocks and the patch gather
     fused by torch.compile for large batches; needs a C++ compiler), eager, or auto (compiled where a compiler
-    works, else eager; always eager on CUDA and for the factored model). Same maths either way; recorded in the
+    works and the batch reaches a kernel's size threshold, else eager; always eager on CUDA and for the factored
+    model). Same maths either way; recorded in the
     run metadata."""
     device: str = "auto"
     """auto (CUDA when available, else CPU), cpu or cuda."""

@@ -29,7 +29,7 @@ from actionbind.data.hdf5 import load_episodes
 from actionbind.data.pickplace_sets import PickPlaceTransitions
 from actionbind.errors import ActionbindError
 from actionbind.models.loss import contrastive_loss
-from actionbind.models.fused import resolve_kernels, set_kernels
+from actionbind.models.fused import engages, resolve_kernels, set_kernels
 from actionbind.precision import autocast, resolve_device, resolve_precision, tune_cpu_allocator
 from actionbind import runs
 
@@ -97,7 +97,9 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
     # -- model, optimiser, RNG -----------------------------------------------------------------------
     seed_everything(cfg.seed)
     model = runs.build_model(cfg).to(device)
-    kernels = resolve_kernels(cfg.kernels, device) if cfg.model_kind == "cswm" else "eager"
+    # auto: compile only where some kernel would engage (no compiler probe for small batches)
+    wanted = cfg.kernels if cfg.kernels != "auto" or engages(cfg.batch_size, cfg.model.num_slots) else "eager"
+    kernels = resolve_kernels(wanted, device) if cfg.model_kind == "cswm" else "eager"
     set_kernels(model, kernels)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), eps=1e-8, fused=True)
     scaler = torch.amp.GradScaler("cuda", enabled=precision == "fp16")

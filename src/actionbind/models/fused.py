@@ -171,6 +171,12 @@ def resolve_kernels(requested: str, device: torch.device) -> str:
     return "eager"
 
 
+def engages(batch: int, num_slots: int) -> bool:
+    """Whether a C-SWM training batch of this size reaches any compiled kernel's size threshold."""
+    return (batch >= MIN_PATCH_BATCH or batch * num_slots >= MIN_MLP_ROWS
+            or batch * num_slots * (num_slots - 1) >= MIN_EDGES)
+
+
 def set_kernels(model: torch.nn.Module, kernels: str) -> None:
     """Switch every transition GNN and encoder inside ``model`` to ``compiled`` or ``eager`` kernels."""
     for m in model.modules():
