@@ -85,6 +85,15 @@ def matmul_peak(dtype: torch.dtype, n: int = 2048, reps: int = 10) -> float:
     return 2 * n ** 3 / best
 
 
+def matmul_peaks(precision: str) -> dict[str, float]:
+    """fp32 and reduced-precision matmul peaks (printed)."""
+    out = {"fp32": matmul_peak(torch.float32)}
+    if precision != "fp32":
+        out[precision] = matmul_peak(torch.bfloat16 if precision == "bf16" else torch.float16)
+    print("matmul peak: " + ", ".join(f"{k} {v / 1e9:.0f} GFLOP/s" for k, v in out.items()))
+    return out
+
+
 def _batch(cfg: ModelConfig, B: int):
     """uint8 frames, as the training loop feeds the C-SWM encoders."""
     g = torch.Generator().manual_seed(0)
@@ -196,7 +205,7 @@ def speedups(rows: list[dict]) -> list[dict]:
         eager = [x for x in same if x["path"] == "fast" and x["precision"] == r["precision"] and x["kernels"] == "eager"]
         if r["kernels"] == "compiled" and eager:
             s["speedup_over_eager_kernels"] = eager[0]["ms_per_step"] / r["ms_per_step"]
-        if len(s) > 4:
+        if any(k.startswith("speedup") for k in s):
             out.append(s)
     return out
 
@@ -254,17 +263,10 @@ def run_bench(cfg: BenchConfig) -> dict:
     results: dict = {"machine": run_metadata(allocator=tune_cpu_allocator()), "precision": precision,
                      "kernels": resolve_kernels(cfg.kernels, torch.device("cpu"))}
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, reduced precision: {precision}")
-    def peaks() -> dict[str, float]:
-        out = {"fp32": matmul_peak(torch.float32)}
-        if precision != "fp32":
-            out[precision] = matmul_peak(torch.bfloat16 if precision == "bf16" else torch.float16)
-        print("matmul peak: " + ", ".join(f"{k} {v / 1e9:.0f} GFLOP/s" for k, v in out.items()))
-        return out
-
-    before = peaks()
+    before = matmul_peaks(precision)
     print("training steps (median of interleaved steps):")
     rows = bench_training(cfg, precision)
-    after = peaks()
+    after = matmul_peaks(precision)
     # The host's speed drifts: the fraction of peak uses the faster of the two peak measurements.
     peak = {k: max(before[k], after[k]) for k in before}
     results["matmul_peak_flop_per_s"] = peak

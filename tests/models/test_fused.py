@@ -112,9 +112,9 @@ def test_compiled_mlp_hidden_matches_eager(autocast, monkeypatch):
     pre = torch.randn(6, 5, 96, requires_grad=True)
     w = torch.randn(6, 5, 96)
     out = []
-    for compiled in (False, True):
+    for kernels in ("eager", "compiled"):
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-            h = fused.mlp_hidden(net, pre, compiled, full=True)
+            h = fused.mlp_hidden(net, pre, kernels, full=True)
         assert h.dtype == torch.float32 and h.shape == (6, 5, 96)
         grads = torch.autograd.grad((h * w).sum(), [pre] + list(net[2:4].parameters()))
         out.append((h, grads))

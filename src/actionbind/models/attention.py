@@ -39,7 +39,7 @@ class ActionAttention(nn.Module):
             with torch.autocast(z.device.type, enabled=False):  # logits and weights in fp32
                 logits = torch.einsum("bkd,bd->bk", full_precision(k), full_precision(q)) * self.scale  # [B, K]
                 return torch.softmax(logits, dim=-1)            # [B, K]
-        h = fused.mlp_hidden(self.key, self.key[0](z), self.kernels == "compiled", full=True)  # [B, K, H]
+        h = fused.mlp_hidden(self.key, self.key[0](z), self.kernels, full=True)  # [B, K, H]
         last = self.key[-1]
         with torch.autocast(z.device.type, enabled=False):
             qf = full_precision(q)

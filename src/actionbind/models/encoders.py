@@ -71,7 +71,7 @@ class Encoder(nn.Module):
         B, C, H, W = obs.shape
         k = conv.kernel_size[0]
         dtype = compute_dtype(obs, conv.weight.dtype)
-        if self.kernels == "compiled" and obs.device.type == "cpu" and B >= fused.MIN_PATCH_BATCH:
+        if fused.use_compiled(self.kernels, obs, B, fused.MIN_PATCH_BATCH):
             patches = fused.patches(obs, k, dtype)              # [B, h, w, C*k*k]
         else:
             patches = obs.reshape(B, C, H // k, k, W // k, k).permute(0, 2, 4, 1, 3, 5)   # [B, h, w, C, k, k]
@@ -87,7 +87,7 @@ class Encoder(nn.Module):
     def forward(self, obs: torch.Tensor, reference: bool = False) -> torch.Tensor:
         maps = self.extract(obs, reference)                     # [B, K, h, w]
         pre = self.mlp[0](maps.flatten(2))                      # [B, K, H]
-        h = fused.mlp_hidden(self.mlp, pre, self.kernels == "compiled", full=True)  # [B, K, H] fp32
+        h = fused.mlp_hidden(self.mlp, pre, self.kernels, full=True)  # [B, K, H] fp32
         last = self.mlp[-1]
         with torch.autocast(h.device.type, enabled=False):
             return F.linear(h, last.weight, last.bias)          # [B, K, D] fp32

@@ -171,6 +171,12 @@ def resolve_kernels(requested: str, device: torch.device) -> str:
     return "eager"
 
 
+def use_compiled(kernels: str, x: torch.Tensor, size: int, minimum: int) -> bool:
+    """Whether a compiled kernel runs on ``x``: compiled kernels chosen, a CPU tensor, autograd recording (a
+    training step) and ``size`` (edges, rows or images) at least ``minimum``."""
+    return kernels == "compiled" and x.device.type == "cpu" and torch.is_grad_enabled() and size >= minimum
+
+
 def engages(batch: int, num_slots: int) -> bool:
     """Whether a C-SWM training batch of this size reaches any compiled kernel's size threshold."""
     return (batch >= MIN_PATCH_BATCH or batch * num_slots >= MIN_MLP_ROWS
@@ -241,13 +247,14 @@ class MLPHidden(torch.autograd.Function):
         return (d_pre, d_w2, du.sum(0).float(), dyx.sum(0).float(), dy.sum(0).float(), None, None, None)
 
 
-def mlp_hidden(mlp: torch.nn.Sequential, pre: torch.Tensor, compiled: bool, full: bool = False) -> torch.Tensor:
+def mlp_hidden(mlp: torch.nn.Sequential, pre: torch.Tensor, kernels: str, full: bool = False) -> torch.Tensor:
     """``relu(LN(lin2(relu(pre))))`` of a C-SWM :func:`~actionbind.models.encoders.mlp` from its first Linear's
-    output pre [..., H] -> [..., H] in the compute dtype (``full``: upcast bf16/fp16 to fp32). ``compiled``: large
-    CPU training inputs go through :class:`MLPHidden`; otherwise (and as its reference) the eager modules run."""
+    output pre [..., H] -> [..., H] in the compute dtype (``full``: upcast bf16/fp16 to fp32). With ``kernels``
+    compiled, large CPU training inputs go through :class:`MLPHidden`; otherwise (and as its reference) the eager
+    modules run."""
     _, _, lin2, norm, _, _ = mlp
     rows = pre.numel() // pre.shape[-1]
-    if compiled and pre.device.type == "cpu" and torch.is_grad_enabled() and rows >= MIN_MLP_ROWS:
+    if use_compiled(kernels, pre, rows, MIN_MLP_ROWS):
         dtype = compute_dtype(pre, pre.dtype)
         out_dtype = torch.float32 if full and dtype in (torch.bfloat16, torch.float16) else dtype
         out = MLPHidden.apply(pre.reshape(rows, -1), lin2.weight, lin2.bias, norm.weight, norm.bias, norm.eps,

@@ -52,8 +52,7 @@ class TransitionGNN(nn.Module):
     def edge_hidden_sum(self, z: torch.Tensor) -> torch.Tensor:
         """Edge MLP up to (not including) its last Linear, summed over senders: [B, K, D] -> [B, K, H]."""
         K = self.K
-        if (self.kernels == "compiled" and z.device.type == "cpu" and torch.is_grad_enabled()
-                and z.shape[0] * K * (K - 1) >= fused.MIN_EDGES):
+        if fused.use_compiled(self.kernels, z, z.shape[0] * K * (K - 1), fused.MIN_EDGES):
             return self._edge_hidden_sum_fused(z)
         pairs = torch.cat([z[:, self.recv], z[:, self.send]], -1)  # [B, K(K-1), 2D] receiver-major, tiny
         h = torch.relu(self.edge[0](pairs))                      # [B, K(K-1), H]
@@ -99,7 +98,7 @@ class TransitionGNN(nn.Module):
 
     def node_out(self, pre: torch.Tensor) -> torch.Tensor:
         """Rest of the node MLP from the first Linear's pre-activation: [..., H] -> [..., D] fp32."""
-        h = fused.mlp_hidden(self.node, pre, self.kernels == "compiled", full=True)  # [..., H] fp32
+        h = fused.mlp_hidden(self.node, pre, self.kernels, full=True)  # [..., H] fp32
         lin3 = self.node[5]
         with torch.autocast(h.device.type, enabled=False):
             return F.linear(h, lin3.weight, lin3.bias)          # [..., D] fp32
