@@ -125,11 +125,46 @@ def test_compiled_mlp_hidden_matches_eager(autocast, monkeypatch):
         assert rel(a, b) < (1e-1 if autocast else 1e-4)
 
 
+@needs_compiler
+@pytest.mark.parametrize("autocast", [False, True])
+@pytest.mark.parametrize("B", [6, 7])                           # 30 rows: blocks of 2; 35 rows: blocks of 1
+def test_compiled_mlp_tail_matches_eager(autocast, B, monkeypatch):
+    monkeypatch.setattr(fused, "MIN_MLP_ROWS", 0)
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(*perturbed_gnn(2, H=96).node)       # ends in a D = 2 Linear: the fused tail
+    pre = torch.randn(B, 5, 96, requires_grad=True)
+    w = torch.randn(B, 5, 2)
+    out = []
+    for kernels in ("eager", "compiled"):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+            y = fused.mlp_tail(net, pre, kernels)
+        assert y.dtype == torch.float32 and y.shape == (B, 5, 2)
+        grads = torch.autograd.grad((y * w).sum(), [pre] + list(net[2:].parameters()))
+        out.append((y, grads))
+    (y0, g0), (y1, g1) = out
+    assert rel(y1, y0) < (3e-2 if autocast else 1e-5)
+    for a, b in zip(g1, g0):
+        assert rel(a, b) < (1e-1 if autocast else 1e-4)
+
+
+def test_wide_mlp_tail_uses_the_hidden_kernel(monkeypatch):
+    def boom(*a, **k):
+        raise AssertionError("fused tail used")
+    monkeypatch.setattr(fused, "MIN_MLP_ROWS", 0)
+    monkeypatch.setattr(fused.MLPTail, "apply", boom)
+    calls = []
+    monkeypatch.setattr(fused, "mlp_hidden", lambda *a, **k: calls.append(1) or torch.zeros(3, 64))
+    net = torch.nn.Sequential(*perturbed_gnn(2, H=64).edge)      # ends in a 64-wide Linear
+    y = fused.mlp_tail(net, torch.randn(3, 64, requires_grad=True), "compiled")
+    assert calls and y.shape == (3, 64)
+
+
 def test_small_batches_and_inference_stay_eager(monkeypatch):
     def boom(*a, **k):
         raise AssertionError("fused path used")
     monkeypatch.setattr(fused.EdgeHiddenSum, "apply", boom)
     monkeypatch.setattr(fused.MLPHidden, "apply", boom)
+    monkeypatch.setattr(fused.MLPTail, "apply", boom)
     g = perturbed_gnn(5)
     g.kernels = "compiled"
     z = torch.randn(4, 5, 2, requires_grad=True)                 # 80 edges < MIN_EDGES

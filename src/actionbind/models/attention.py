@@ -42,7 +42,6 @@ class ActionAttention(nn.Module):
         h = fused.mlp_hidden(self.key, self.key[0](z), self.kernels, full=True)  # [B, K, H]
         last = self.key[-1]
         with torch.autocast(z.device.type, enabled=False):
-            qf = full_precision(q)
-            q_in = qf @ last.weight                             # [B, H]   W^T q
-            logits = torch.einsum("bkh,bh->bk", h, q_in) + (qf @ last.bias)[:, None]  # [B, K]
+            q_in = (q @ last.weight.to(q.dtype)).to(h.dtype)    # [B, H]   W^T q, in the compute dtype
+            logits = torch.einsum("bkh,bh->bk", h, q_in) + (full_precision(q) @ last.bias)[:, None]  # [B, K]
             return torch.softmax(logits * self.scale, dim=-1)   # [B, K]

@@ -87,10 +87,7 @@ class Encoder(nn.Module):
     def forward(self, obs: torch.Tensor, reference: bool = False) -> torch.Tensor:
         maps = self.extract(obs, reference)                     # [B, K, h, w]
         pre = self.mlp[0](maps.flatten(2))                      # [B, K, H]
-        h = fused.mlp_hidden(self.mlp, pre, self.kernels, full=True)  # [B, K, H] fp32
-        last = self.mlp[-1]
-        with torch.autocast(h.device.type, enabled=False):
-            return F.linear(h, last.weight, last.bias)          # [B, K, D] fp32
+        return fused.mlp_tail(self.mlp, pre, self.kernels)      # [B, K, D] fp32
 
 
 def full_precision(x: torch.Tensor) -> torch.Tensor:

@@ -9,10 +9,16 @@ Inductor-generated C++ kernels, each reading the big tensors about once (a furth
 gathers the small encoder's image patches):
 
 * forward:  ``h1 = relu(P_i + Q_j)`` (P, Q: the first Linear's receiver and sender halves per slot), then after
-  the matmul ``u = h1 W2^T + b2``: LayerNorm + ReLU + sum over senders;
+  the matmul ``u = h1 W2^T``: bias, LayerNorm, ReLU and the sum over senders;
 * backward: LayerNorm + ReLU backward of the broadcast incoming gradient, and after the matmul the first ReLU's
-  backward with the sums onto receivers and senders. The LayerNorm's parameter gradients come from per-slot
-  sums over senders (two small kernels), so no column reduction over 20480 rows is needed.
+  backward with the sums onto receivers and senders. The LayerNorm's parameter gradients come from per-sample
+  sums over senders and slots (two small kernels), so no column reduction over 20480 rows is needed.
+
+Every matmul's bias is added inside the kernel that follows it: oneDNN's addmm was ~40% slower than its mm on
+these shapes. The other MLPs' hidden blocks (ReLU, Linear, LayerNorm, ReLU) run as :class:`MLPHidden`; where the
+MLP ends in a narrow Linear (the D = 2 slot embeddings of the encoder and node MLPs), :class:`MLPTail` computes
+that Linear inside the LayerNorm kernels too, so neither the [N, H] hidden rows nor their gradient are written.
+Column sums for parameter gradients come out of the kernels as partial sums over blocks of rows.
 
 Edges are stored sender-shift-major, [B, S=K-1, K, H]: edge (s, i) goes from slot (i + s + 1) % K to slot i, so
 the sum over senders is a sum over dim 1 and the sender gradient a sum of K-1 rolled slices; both fuse.
@@ -27,6 +33,7 @@ eager path where it fails. Shapes are static, so each new batch size compiles on
 from __future__ import annotations
 
 import functools
+import math
 import warnings
 
 import torch
@@ -67,32 +74,36 @@ def _pairs_forward(P: torch.Tensor, Q: torch.Tensor, send: torch.Tensor, dtype: 
     return torch.relu(P[:, None] + Q[:, send].view(B, K - 1, K, H)).to(dtype)
 
 
-def _norm_forward(u: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor, eps: float):
-    """u [B, S, K, H] -> (sum_s relu(LN(u)) [B, K, H] in u.dtype, mean, rstd [B, S, K, 1] fp32)."""
-    uf = u.float()
+def _norm_forward(u: torch.Tensor, b2: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor, eps: float):
+    """u [B, S, K, H] (the matmul without its bias b2) -> (sum_s relu(LN(u + b2)) [B, K, H] in u.dtype, mean,
+    rstd [B, S, K, 1] fp32)."""
+    uf = u.float() + b2
     mean, rstd = _ln_stats(uf, eps)
     return torch.relu((uf - mean) * rstd * gamma + beta).sum(1).to(u.dtype), mean, rstd
 
 
-def _masked_xhat_sum(u: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor, gamma: torch.Tensor,
-                     beta: torch.Tensor) -> torch.Tensor:
-    """sum_s [LN(u) > 0] * xhat [B, K, H] fp32: the per-slot part of the LayerNorm weight's gradient."""
-    xhat, mask = _xhat_mask(u, mean, rstd, gamma, beta)
-    return torch.where(mask, xhat, 0.0).sum(1)
+def _ln_weight_grad_parts(g: torch.Tensor, u: torch.Tensor, b2: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor,
+                     gamma: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
+    """Per-sample part [B, H] fp32 of the LayerNorm weight's gradient: sum over senders and slots of
+    g * [LN(u + b2) > 0] * xhat, for the incoming gradient g [B, K, H]."""
+    xhat, mask = _xhat_mask(u.float() + b2, mean, rstd, gamma, beta)
+    return (torch.where(mask, xhat, 0.0).sum(1) * g.float()).sum(1)
 
 
-def _active_count(u: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor, gamma: torch.Tensor,
-                  beta: torch.Tensor) -> torch.Tensor:
-    """sum_s [LN(u) > 0] [B, K, H] fp32: the per-slot part of the LayerNorm bias's gradient. (A kernel of its
-    own: Inductor's CPU code for two such sums in one kernel was ~50x slower here.)"""
-    _, mask = _xhat_mask(u, mean, rstd, gamma, beta)
-    return torch.where(mask, 1.0, 0.0).sum(1)
+def _ln_bias_grad_parts(g: torch.Tensor, u: torch.Tensor, b2: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor,
+                  gamma: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
+    """Per-sample part [B, H] fp32 of the LayerNorm bias's gradient: sum over senders and slots of
+    g * [LN(u + b2) > 0]. (A kernel of its own: Inductor's CPU code for two such sums in one kernel was ~50x
+    slower here.)"""
+    _, mask = _xhat_mask(u.float() + b2, mean, rstd, gamma, beta)
+    return (torch.where(mask, 1.0, 0.0).sum(1) * g.float()).sum(1)
 
 
-def _norm_backward(g: torch.Tensor, u: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor, gamma: torch.Tensor,
-                   beta: torch.Tensor) -> torch.Tensor:
-    """Gradient of u from g = d sum_s relu(LN(u)), already broadcast to [B, S, K, H] (contiguous)."""
-    xhat, mask = _xhat_mask(u, mean, rstd, gamma, beta)
+def _norm_backward(g: torch.Tensor, u: torch.Tensor, b2: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor,
+                   gamma: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
+    """Gradient of u from g = d sum_s relu(LN(u + b2)), already broadcast to [B, S, K, H] (contiguous; a
+    broadcast inside the kernel was slower)."""
+    xhat, mask = _xhat_mask(u.float() + b2, mean, rstd, gamma, beta)
     return _ln_input_grad(torch.where(mask, g.float(), 0.0) * gamma, xhat, rstd).to(u.dtype)
 
 
@@ -104,20 +115,59 @@ def _pairs_backward(dh1: torch.Tensor, h1: torch.Tensor):
     return dP, dQ
 
 
-def _ln_relu_forward(u: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor, eps: float, out_dtype: torch.dtype):
-    """u [N, H] -> (relu(LN(u)) [N, H] in ``out_dtype``, mean, rstd [N, 1] fp32)."""
-    uf = u.float()
+def _ln_relu_forward(u: torch.Tensor, b2: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor, eps: float,
+                     out_dtype: torch.dtype):
+    """u [N, H] (the matmul without its bias b2) -> (relu(LN(u + b2)) [N, H] in ``out_dtype``, mean, rstd
+    [N, 1] fp32)."""
+    uf = u.float() + b2
     mean, rstd = _ln_stats(uf, eps)
     return torch.relu((uf - mean) * rstd * gamma + beta).to(out_dtype), mean, rstd
 
 
-def _ln_relu_backward(g: torch.Tensor, u: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor, gamma: torch.Tensor,
-                      beta: torch.Tensor):
-    """Gradient of u from g = d relu(LN(u)) [N, H], with the masked g and g * xhat whose column sums are the
-    LayerNorm's parameter gradients (all in u.dtype)."""
-    xhat, mask = _xhat_mask(u, mean, rstd, gamma, beta)
+def _ln_relu_backward(g: torch.Tensor, u: torch.Tensor, b2: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor,
+                      gamma: torch.Tensor, beta: torch.Tensor, rows: int):
+    """Gradient of u from g = d relu(LN(u + b2)) [N, H] (in u.dtype), with the column sums that make the
+    parameter gradients of b2 (du), the LayerNorm bias (masked g) and weight (masked g * xhat) as fp32 partial
+    sums over blocks of ``rows`` rows, [N / rows, H] each: Inductor reduces a middle dimension well, a column
+    of N rows slowly, and writing the masked tensors out for eager sums cost three passes more."""
+    xhat, mask = _xhat_mask(u.float() + b2, mean, rstd, gamma, beta)
     dy = torch.where(mask, g.float(), 0.0)
-    return _ln_input_grad(dy * gamma, xhat, rstd).to(u.dtype), dy.to(u.dtype), (dy * xhat).to(u.dtype)
+    du = _ln_input_grad(dy * gamma, xhat, rstd)
+    N, H = u.shape
+    blocks = (N // rows, rows, H)
+    return (du.to(u.dtype), du.view(blocks).sum(1), dy.view(blocks).sum(1), (dy * xhat).view(blocks).sum(1))
+
+
+def _ln_relu_proj_forward(u: torch.Tensor, b2: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor, eps: float,
+                          w3: torch.Tensor, b3: torch.Tensor):
+    """u [N, H] -> (relu(LN(u + b2)) W3^T + b3 [N, D] fp32, mean, rstd [N, 1]): the hidden rows never leave
+    the kernel (D is small: each output is a row reduction)."""
+    uf = u.float() + b2
+    mean, rstd = _ln_stats(uf, eps)
+    h = torch.relu((uf - mean) * rstd * gamma + beta)           # [N, H] fp32, in registers
+    return (h[:, None, :] * w3).sum(-1) + b3, mean, rstd
+
+
+def _ln_relu_proj_backward(go: torch.Tensor, u: torch.Tensor, b2: torch.Tensor, mean: torch.Tensor,
+                           rstd: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor, w3: torch.Tensor, rows: int):
+    """Gradient of u from go = d(relu(LN(u + b2)) W3^T) [N, D] fp32, with the partial sums of
+    :func:`_ln_relu_backward`; the hidden gradient go W3 [N, H] stays in the kernel."""
+    xhat, mask = _xhat_mask(u.float() + b2, mean, rstd, gamma, beta)
+    dy = torch.where(mask, (go[:, :, None] * w3).sum(1), 0.0)   # [N, H]
+    du = _ln_input_grad(dy * gamma, xhat, rstd)
+    N, H = u.shape
+    blocks = (N // rows, rows, H)
+    return du.to(u.dtype), du.view(blocks).sum(1), dy.view(blocks).sum(1), (dy * xhat).view(blocks).sum(1)
+
+
+def _proj_weight_grad(go: torch.Tensor, u: torch.Tensor, b2: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor,
+                      gamma: torch.Tensor, beta: torch.Tensor, rows: int):
+    """W3's gradient go^T relu(LN(u + b2)) as D partial sums [N / rows, H], the hidden rows recomputed from u (a
+    kernel of its own: in :func:`_ln_relu_proj_backward` these sums made it ten times slower)."""
+    xhat, mask = _xhat_mask(u.float() + b2, mean, rstd, gamma, beta)
+    h = torch.where(mask, xhat * gamma + beta, 0.0)             # [N, H]
+    N, H = u.shape
+    return tuple((go[:, d:d + 1] * h).view(N // rows, rows, H).sum(1) for d in range(go.shape[1]))
 
 
 def _patches(obs: torch.Tensor, k: int, dtype: torch.dtype) -> torch.Tensor:
@@ -127,8 +177,9 @@ def _patches(obs: torch.Tensor, k: int, dtype: torch.dtype) -> torch.Tensor:
     return p.contiguous().reshape(B, H // k, W // k, C * k * k)
 
 
-_KERNELS = {f.__name__[1:]: f for f in (_pairs_forward, _norm_forward, _masked_xhat_sum, _active_count,
+_KERNELS = {f.__name__[1:]: f for f in (_pairs_forward, _norm_forward, _ln_weight_grad_parts, _ln_bias_grad_parts,
                                         _norm_backward, _pairs_backward, _ln_relu_forward, _ln_relu_backward,
+                                        _ln_relu_proj_forward, _ln_relu_proj_backward, _proj_weight_grad,
                                         _patches)}
 
 
@@ -203,20 +254,19 @@ class EdgeHiddenSum(torch.autograd.Function):
         B, K, H = P.shape
         h1 = _compiled("pairs_forward")(P, Q, send, dtype)       # [B, S, K, H]
         w2c = w2.to(dtype)
-        u = torch.addmm(b2.to(dtype), h1.view(-1, H), w2c.t()).view(B, K - 1, K, H)  # [B, S, K, H]
-        out, mean, rstd = _compiled("norm_forward")(u, gamma, beta, eps)
-        ctx.save_for_backward(h1, u, mean, rstd, w2c, gamma, beta)
+        u = torch.mm(h1.view(-1, H), w2c.t()).view(B, K - 1, K, H)  # [B, S, K, H] bias added in the kernels
+        out, mean, rstd = _compiled("norm_forward")(u, b2, gamma, beta, eps)
+        ctx.save_for_backward(h1, u, b2, mean, rstd, w2c, gamma, beta)
         return out                                               # [B, K, H]
 
     @staticmethod
     def backward(ctx, g):
-        h1, u, mean, rstd, w2c, gamma, beta = ctx.saved_tensors
+        h1, u, b2, mean, rstd, w2c, gamma, beta = ctx.saved_tensors
         B, S, K, H = u.shape
-        gf = g.float()                                           # [B, K, H]
-        d_gamma = (gf * _compiled("masked_xhat_sum")(u, mean, rstd, gamma, beta)).sum((0, 1))  # [H]
-        d_beta = (gf * _compiled("active_count")(u, mean, rstd, gamma, beta)).sum((0, 1))      # [H]
+        d_gamma = _compiled("ln_weight_grad_parts")(g, u, b2, mean, rstd, gamma, beta).sum(0)  # [B, H] -> [H]
+        d_beta = _compiled("ln_bias_grad_parts")(g, u, b2, mean, rstd, gamma, beta).sum(0)      # [B, H] -> [H]
         g_edges = g.to(u.dtype)[:, None].expand(B, S, K, H).contiguous()  # [B, S, K, H] same for every sender
-        du = _compiled("norm_backward")(g_edges, u, mean, rstd, gamma, beta).view(-1, H)  # [B*S*K, H]
+        du = _compiled("norm_backward")(g_edges, u, b2, mean, rstd, gamma, beta).view(-1, H)  # [B*S*K, H]
         d_w2 = (du.t() @ h1.view(-1, H)).float()                 # [H, H]
         d_b2 = du.sum(0).float()                                 # [H] (fp32 accumulation inside)
         dh1 = (du @ w2c).view(B, S, K, H)
@@ -231,20 +281,21 @@ class MLPHidden(torch.autograd.Function):
     def forward(ctx, pre, w2, b2, gamma, beta, eps, dtype, out_dtype):
         w2c = w2.to(dtype)
         h1 = torch.relu(pre.to(dtype))                           # [N, H]
-        u = torch.addmm(b2.to(dtype), h1, w2c.t())               # [N, H]
-        out, mean, rstd = _compiled("ln_relu_forward")(u, gamma, beta, eps, out_dtype)
-        ctx.save_for_backward(h1, u, mean, rstd, w2c, gamma, beta)
+        u = torch.mm(h1, w2c.t())                                # [N, H] bias added in the kernels
+        out, mean, rstd = _compiled("ln_relu_forward")(u, b2, gamma, beta, eps, out_dtype)
+        ctx.save_for_backward(h1, u, b2, mean, rstd, w2c, gamma, beta)
         ctx.pre_dtype = pre.dtype
         return out
 
     @staticmethod
     def backward(ctx, g):
-        h1, u, mean, rstd, w2c, gamma, beta = ctx.saved_tensors
-        du, dy, dyx = _compiled("ln_relu_backward")(g.contiguous(), u, mean, rstd, gamma, beta)  # [N, H] each
+        h1, u, b2, mean, rstd, w2c, gamma, beta = ctx.saved_tensors
+        du, d_b2, d_beta, d_gamma = _compiled("ln_relu_backward")(g.contiguous(), u, b2, mean, rstd, gamma, beta,
+                                                                   math.gcd(u.shape[0], 32))  # [N, H], [N/r, H] x3
         d_w2 = (du.t() @ h1).float()                             # [H, H]
         dh1 = du @ w2c                                           # [N, H]
         d_pre = torch.ops.aten.threshold_backward(dh1, h1, 0).to(ctx.pre_dtype)
-        return (d_pre, d_w2, du.sum(0).float(), dyx.sum(0).float(), dy.sum(0).float(), None, None, None)
+        return d_pre, d_w2, d_b2.sum(0), d_gamma.sum(0), d_beta.sum(0), None, None, None
 
 
 def mlp_hidden(mlp: torch.nn.Sequential, pre: torch.Tensor, kernels: str, full: bool = False) -> torch.Tensor:
@@ -262,3 +313,51 @@ def mlp_hidden(mlp: torch.nn.Sequential, pre: torch.Tensor, kernels: str, full: 
         return out.view(*pre.shape[:-1], -1)
     h = torch.relu(norm(lin2(torch.relu(pre))))                  # [..., H]
     return h.float() if full and h.dtype in (torch.bfloat16, torch.float16) else h
+
+
+class MLPTail(torch.autograd.Function):
+    """relu(LN(relu(pre) W2^T + b2)) W3^T + b3 for pre [N, H] -> [N, D] fp32, D small: :class:`MLPHidden` with the
+    last Linear inside the kernels, so neither the hidden rows nor their gradient ([N, H] fp32) are written."""
+
+    @staticmethod
+    def forward(ctx, pre, w2, b2, gamma, beta, w3, b3, eps, dtype):
+        w2c = w2.to(dtype)
+        h1 = torch.relu(pre.to(dtype))                           # [N, H]
+        u = torch.mm(h1, w2c.t())                                # [N, H] bias added in the kernels
+        out, mean, rstd = _compiled("ln_relu_proj_forward")(u, b2, gamma, beta, eps, w3, b3)  # [N, D]
+        ctx.save_for_backward(h1, u, b2, mean, rstd, w2c, gamma, beta, w3)
+        ctx.pre_dtype = pre.dtype
+        return out
+
+    @staticmethod
+    def backward(ctx, go):
+        h1, u, b2, mean, rstd, w2c, gamma, beta, w3 = ctx.saved_tensors
+        go = go.float().contiguous()                             # [N, D]
+        rows = math.gcd(u.shape[0], 32)
+        du, d_b2, d_beta, d_gamma = _compiled("ln_relu_proj_backward")(go, u, b2, mean, rstd, gamma, beta, w3, rows)
+        d_w3 = torch.stack([p.sum(0) for p in _compiled("proj_weight_grad")(go, u, b2, mean, rstd, gamma, beta,
+                                                                            rows)])  # [D, H]
+        d_w2 = (du.t() @ h1).float()                             # [H, H]
+        dh1 = du @ w2c                                           # [N, H]
+        d_pre = torch.ops.aten.threshold_backward(dh1, h1, 0).to(ctx.pre_dtype)
+        return (d_pre, d_w2, d_b2.sum(0), d_gamma.sum(0), d_beta.sum(0), d_w3, go.sum(0),
+                None, None)
+
+
+MAX_TAIL_OUT = 8
+""":func:`mlp_tail` fuses the last Linear into the kernels for outputs up to this width."""
+
+
+def mlp_tail(mlp: torch.nn.Sequential, pre: torch.Tensor, kernels: str) -> torch.Tensor:
+    """The whole C-SWM MLP after its first Linear, with the last Linear in fp32: pre [..., H] -> [..., D] fp32.
+    With ``kernels`` compiled, large CPU training inputs with a narrow output (the slot embeddings) run
+    :class:`MLPTail`; otherwise :func:`mlp_hidden` and an fp32 Linear (also its reference)."""
+    _, _, lin2, norm, _, lin3 = mlp
+    rows = pre.numel() // pre.shape[-1]
+    if lin3.out_features <= MAX_TAIL_OUT and use_compiled(kernels, pre, rows, MIN_MLP_ROWS):
+        out = MLPTail.apply(pre.reshape(rows, -1), lin2.weight, lin2.bias, norm.weight, norm.bias, lin3.weight,
+                            lin3.bias, norm.eps, compute_dtype(pre, pre.dtype))  # [N, D]
+        return out.view(*pre.shape[:-1], -1)
+    h = mlp_hidden(mlp, pre, kernels, full=True)                 # [..., H] fp32
+    with torch.autocast(h.device.type, enabled=False):
+        return torch.nn.functional.linear(h, lin3.weight, lin3.bias)  # [..., D] fp32

@@ -80,17 +80,19 @@ class TransitionGNN(nn.Module):
         """First node Linear of ``[z, 0, agg]``, i.e. without the action columns: [B, K, D] -> [B, K, H]."""
         lin1 = self.node[0]
         D, A = self.D, self.A
-        out = F.linear(z, lin1.weight[:, :D], lin1.bias)        # [B, K, H]
+        w_state = lin1.weight[:, :D]                            # [H, D]
         if self.edge is None:
-            return out
+            return F.linear(z, w_state, lin1.bias)              # [B, K, H]
         w_agg = lin1.weight[:, D + A:]                          # [H, H]
         if z.shape[0] * self.K < self.H:                        # small batch: applying lin3 is cheaper
-            return out + F.linear(self.edge_aggregate(z), w_agg)
+            return F.linear(z, w_state, lin1.bias) + F.linear(self.edge_aggregate(z), w_agg)
         lin3 = self.edge[5]
-        with torch.autocast(z.device.type, enabled=False):      # compose in fp32, round once
-            w = w_agg @ lin3.weight                             # [H, H] composed affine map
-            b = (self.K - 1) * (w_agg @ lin3.bias)              # [H]
-        return out + F.linear(self.edge_hidden_sum(z), w, b)    # [B, K, H]
+        hidden = self.edge_hidden_sum(z)                        # [B, K, H]
+        dtype = compute_dtype(z, hidden.dtype)
+        with torch.autocast(z.device.type, enabled=False):      # compose in the compute dtype (AMX in bf16)
+            w = w_agg.to(dtype) @ lin3.weight.to(dtype)         # [H, H] composed affine map
+            b = lin1.bias + (self.K - 1) * (w_agg @ lin3.bias)  # [H] fp32: both biases, added once
+            return F.linear(z.to(dtype), w_state.to(dtype), b.to(dtype)) + F.linear(hidden.to(dtype), w)  # [B, K, H]
 
     def action_term(self, action: torch.Tensor) -> torch.Tensor:
         """Contribution of an action row to the first node Linear: [..., A] -> [..., H]."""
@@ -98,10 +100,7 @@ class TransitionGNN(nn.Module):
 
     def node_out(self, pre: torch.Tensor) -> torch.Tensor:
         """Rest of the node MLP from the first Linear's pre-activation: [..., H] -> [..., D] fp32."""
-        h = fused.mlp_hidden(self.node, pre, self.kernels, full=True)  # [..., H] fp32
-        lin3 = self.node[5]
-        with torch.autocast(h.device.type, enabled=False):
-            return F.linear(h, lin3.weight, lin3.bias)          # [..., D] fp32
+        return fused.mlp_tail(self.node, pre, self.kernels)     # [..., D] fp32
 
     def forward(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Predicted change dz for per-slot actions [B, K, A] (or one action [B, A] shared by all slots)."""
