@@ -126,3 +126,4 @@ def test_requested_compiled_kernels_are_recorded(shapes_data, tmp_path):
 
 def test_auto_kernels_engage_only_for_large_batches():
     assert not fused.engages(128, 5) and fused.engages(1024, 5) and fused.engages(256, 1)
+    assert not fused.engages(256, 5, patch_encoder=False)          # the Cubes setting: no kernel reaches its size

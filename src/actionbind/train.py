@@ -98,7 +98,9 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
     seed_everything(cfg.seed)
     model = runs.build_model(cfg).to(device)
     # auto: compile only where some kernel would engage (no compiler probe for small batches)
-    wanted = cfg.kernels if cfg.kernels != "auto" or engages(cfg.batch_size, cfg.model.num_slots) else "eager"
+    m = cfg.model
+    wanted = cfg.kernels if cfg.kernels != "auto" or engages(cfg.batch_size, m.num_slots, m.encoder == "small") \
+        else "eager"
     kernels = resolve_kernels(wanted, device) if cfg.model_kind == "cswm" else "eager"
     set_kernels(model, kernels)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), eps=1e-8, fused=True)

@@ -228,9 +228,10 @@ def use_compiled(kernels: str, x: torch.Tensor, size: int, minimum: int) -> bool
     return kernels == "compiled" and x.device.type == "cpu" and torch.is_grad_enabled() and size >= minimum
 
 
-def engages(batch: int, num_slots: int) -> bool:
-    """Whether a C-SWM training batch of this size reaches any compiled kernel's size threshold."""
-    return (batch >= MIN_PATCH_BATCH or batch * num_slots >= MIN_MLP_ROWS
+def engages(batch: int, num_slots: int, patch_encoder: bool = True) -> bool:
+    """Whether a C-SWM training batch of this size reaches any compiled kernel's size threshold
+    (``patch_encoder``: the encoder gathers patches, as the small one does)."""
+    return ((patch_encoder and batch >= MIN_PATCH_BATCH) or batch * num_slots >= MIN_MLP_ROWS
             or batch * num_slots * (num_slots - 1) >= MIN_EDGES)
 
 
