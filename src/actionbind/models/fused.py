@@ -26,8 +26,8 @@ Maths and parameters are those of :meth:`TransitionGNN.edge_hidden_sum`'s eager 
 reference (tests compare losses and gradients). Statistics run in fp32 whatever the compute dtype.
 
 Compilation needs a C++ compiler; :func:`compiled_kernels_available` probes once and the model falls back to the
-eager path where it fails. Shapes are static, so each new batch size compiles once (cached on disk by Inductor); batches under
-:data:`MIN_EDGES` edges stay eager.
+eager path where it fails. Shapes are static, so each new batch size compiles once (cached on disk by Inductor);
+batches under :data:`MIN_EDGES` edges stay eager.
 """
 
 from __future__ import annotations
@@ -83,7 +83,7 @@ def _norm_forward(u: torch.Tensor, b2: torch.Tensor, gamma: torch.Tensor, beta: 
 
 
 def _ln_weight_grad_parts(g: torch.Tensor, u: torch.Tensor, b2: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor,
-                     gamma: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
+                          gamma: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
     """Per-sample part [B, H] fp32 of the LayerNorm weight's gradient: sum over senders and slots of
     g * [LN(u + b2) > 0] * xhat, for the incoming gradient g [B, K, H]."""
     xhat, mask = _xhat_mask(u.float() + b2, mean, rstd, gamma, beta)
@@ -91,7 +91,7 @@ def _ln_weight_grad_parts(g: torch.Tensor, u: torch.Tensor, b2: torch.Tensor, me
 
 
 def _ln_bias_grad_parts(g: torch.Tensor, u: torch.Tensor, b2: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor,
-                  gamma: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
+                        gamma: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
     """Per-sample part [B, H] fp32 of the LayerNorm bias's gradient: sum over senders and slots of
     g * [LN(u + b2) > 0]. (A kernel of its own: Inductor's CPU code for two such sums in one kernel was ~50x
     slower here.)"""
@@ -150,14 +150,9 @@ def _ln_relu_proj_forward(u: torch.Tensor, b2: torch.Tensor, gamma: torch.Tensor
 
 def _ln_relu_proj_backward(go: torch.Tensor, u: torch.Tensor, b2: torch.Tensor, mean: torch.Tensor,
                            rstd: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor, w3: torch.Tensor, rows: int):
-    """Gradient of u from go = d(relu(LN(u + b2)) W3^T) [N, D] fp32, with the partial sums of
-    :func:`_ln_relu_backward`; the hidden gradient go W3 [N, H] stays in the kernel."""
-    xhat, mask = _xhat_mask(u.float() + b2, mean, rstd, gamma, beta)
-    dy = torch.where(mask, (go[:, :, None] * w3).sum(1), 0.0)   # [N, H]
-    du = _ln_input_grad(dy * gamma, xhat, rstd)
-    N, H = u.shape
-    blocks = (N // rows, rows, H)
-    return du.to(u.dtype), du.view(blocks).sum(1), dy.view(blocks).sum(1), (dy * xhat).view(blocks).sum(1)
+    """:func:`_ln_relu_backward` from go = d(relu(LN(u + b2)) W3^T) [N, D] fp32: the hidden gradient go W3
+    [N, H] stays in the kernel."""
+    return _ln_relu_backward((go[:, :, None] * w3).sum(1), u, b2, mean, rstd, gamma, beta, rows)
 
 
 def _proj_weight_grad(go: torch.Tensor, u: torch.Tensor, b2: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor,
@@ -275,14 +270,27 @@ class EdgeHiddenSum(torch.autograd.Function):
         return dP, dQ, d_w2, d_b2, d_gamma, d_beta, None, None, None
 
 
+def _relu_matmul(pre: torch.Tensor, w2: torch.Tensor, dtype: torch.dtype):
+    """The eager start of :class:`MLPHidden` and :class:`MLPTail`: h1 = relu(pre) and u = h1 W2^T (no bias: the
+    kernels add it) in ``dtype``, with W2 cast once."""
+    w2c = w2.to(dtype)
+    h1 = torch.relu(pre.to(dtype))                               # [N, H]
+    return h1, w2c, torch.mm(h1, w2c.t())                        # [N, H] u
+
+
+def _relu_matmul_backward(du: torch.Tensor, h1: torch.Tensor, w2c: torch.Tensor, pre_dtype: torch.dtype):
+    """Gradients of pre ([N, H], ``pre_dtype``) and of W2 ([H, H] fp32) from du = d u."""
+    d_w2 = (du.t() @ h1).float()                                 # [H, H]
+    dh1 = du @ w2c                                               # [N, H]
+    return torch.ops.aten.threshold_backward(dh1, h1, 0).to(pre_dtype), d_w2
+
+
 class MLPHidden(torch.autograd.Function):
     """relu(LN(relu(pre) W2^T + b2)) for pre [N, H]: the hidden part of a C-SWM MLP after its first Linear."""
 
     @staticmethod
     def forward(ctx, pre, w2, b2, gamma, beta, eps, dtype, out_dtype):
-        w2c = w2.to(dtype)
-        h1 = torch.relu(pre.to(dtype))                           # [N, H]
-        u = torch.mm(h1, w2c.t())                                # [N, H] bias added in the kernels
+        h1, w2c, u = _relu_matmul(pre, w2, dtype)                 # [N, H] each but w2c
         out, mean, rstd = _compiled("ln_relu_forward")(u, b2, gamma, beta, eps, out_dtype)
         ctx.save_for_backward(h1, u, b2, mean, rstd, w2c, gamma, beta)
         ctx.pre_dtype = pre.dtype
@@ -293,9 +301,7 @@ class MLPHidden(torch.autograd.Function):
         h1, u, b2, mean, rstd, w2c, gamma, beta = ctx.saved_tensors
         du, d_b2, d_beta, d_gamma = _compiled("ln_relu_backward")(g.contiguous(), u, b2, mean, rstd, gamma, beta,
                                                                    math.gcd(u.shape[0], 32))  # [N, H], [N/r, H] x3
-        d_w2 = (du.t() @ h1).float()                             # [H, H]
-        dh1 = du @ w2c                                           # [N, H]
-        d_pre = torch.ops.aten.threshold_backward(dh1, h1, 0).to(ctx.pre_dtype)
+        d_pre, d_w2 = _relu_matmul_backward(du, h1, w2c, ctx.pre_dtype)
         return d_pre, d_w2, d_b2.sum(0), d_gamma.sum(0), d_beta.sum(0), None, None, None
 
 
@@ -322,9 +328,7 @@ class MLPTail(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, pre, w2, b2, gamma, beta, w3, b3, eps, dtype):
-        w2c = w2.to(dtype)
-        h1 = torch.relu(pre.to(dtype))                           # [N, H]
-        u = torch.mm(h1, w2c.t())                                # [N, H] bias added in the kernels
+        h1, w2c, u = _relu_matmul(pre, w2, dtype)                 # [N, H] each but w2c
         out, mean, rstd = _compiled("ln_relu_proj_forward")(u, b2, gamma, beta, eps, w3, b3)  # [N, D]
         ctx.save_for_backward(h1, u, b2, mean, rstd, w2c, gamma, beta, w3)
         ctx.pre_dtype = pre.dtype
@@ -338,11 +342,8 @@ class MLPTail(torch.autograd.Function):
         du, d_b2, d_beta, d_gamma = _compiled("ln_relu_proj_backward")(go, u, b2, mean, rstd, gamma, beta, w3, rows)
         d_w3 = torch.stack([p.sum(0) for p in _compiled("proj_weight_grad")(go, u, b2, mean, rstd, gamma, beta,
                                                                             rows)])  # [D, H]
-        d_w2 = (du.t() @ h1).float()                             # [H, H]
-        dh1 = du @ w2c                                           # [N, H]
-        d_pre = torch.ops.aten.threshold_backward(dh1, h1, 0).to(ctx.pre_dtype)
-        return (d_pre, d_w2, d_b2.sum(0), d_gamma.sum(0), d_beta.sum(0), d_w3, go.sum(0),
-                None, None)
+        d_pre, d_w2 = _relu_matmul_backward(du, h1, w2c, ctx.pre_dtype)
+        return d_pre, d_w2, d_b2.sum(0), d_gamma.sum(0), d_beta.sum(0), d_w3, go.sum(0), None, None
 
 
 MAX_TAIL_OUT = 8
