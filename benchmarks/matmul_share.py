@@ -2,7 +2,8 @@
 
 Times, in one process and in alternation, the reference and the fast training step (batch 1024, the automatic
 precision and kernels), then records every mm/addmm/bmm call of one fast step: their total time inside the step,
-and the sum of each call repeated alone on copies of its inputs (median of 7). Run from the repository root:
+and the sum of each call repeated alone on copies of its inputs (median of 7), split into calls whose reduction
+runs over the batch rows (weight gradients: K >= 4096) and the rest. Run from the repository root:
 
     python benchmarks/matmul_share.py [copy|soft|hard]
 
@@ -55,20 +56,29 @@ def main(binding: str = "hard") -> None:
     rec = RecordMatmuls()
     with rec:
         fast()
-    alone = 0.0
-    for func, args, kwargs, _ in rec.calls:
+    totals: dict[str, list[float]] = {}                          # kind -> [GFLOP, s inside, s alone]
+    for func, args, kwargs, sec in rec.calls:
         func(*args, **kwargs)
         runs = []
         for _ in range(7):
             t = time.perf_counter()
             func(*args, **kwargs)
             runs.append(time.perf_counter() - t)
-        alone += statistics.median(runs)
-    inside = sum(c[3] for c in rec.calls)
+        a, b = [x for x in args if isinstance(x, torch.Tensor)][-2:]
+        kind = "long reduction" if a.shape[-1] >= 4096 else "short reduction"  # weight gradients: K = rows
+        row = totals.setdefault(kind, [0.0, 0.0, 0.0])
+        row[0] += 2 * a.numel() * b.shape[-1] / 1e9
+        row[1] += sec
+        row[2] += statistics.median(runs)
+    inside, alone = sum(r[1] for r in totals.values()), sum(r[2] for r in totals.values())
     print(f"{binding}, {precision}, {kernels} kernels: reference {1000 * secs['reference']:.0f} ms/step, fast "
           f"{1000 * secs['fast']:.0f} ms/step ({secs['reference'] / secs['fast']:.1f}x; 25x needs "
           f"{40 * secs['reference']:.0f} ms)")
     print(f"{len(rec.calls)} matmul calls: {1000 * inside:.0f} ms inside the step, {1000 * alone:.0f} ms each alone")
+    for kind, (gflop, sec_in, sec_alone) in sorted(totals.items()):
+        print(f"  {kind:15s} (K {'>=' if kind.startswith('long') else '<'} 4096): {gflop:5.1f} GFLOP, "
+              f"{1000 * sec_in:5.1f} ms inside ({gflop / sec_in:5.0f} GFLOP/s), "
+              f"{1000 * sec_alone:5.1f} ms alone ({gflop / sec_alone:5.0f} GFLOP/s)")
 
 
 if __name__ == "__main__":
