@@ -81,15 +81,17 @@ def test_demo_smoke(tmp_path):
 
 
 def test_bench_smoke(tmp_path):
-    p = run("bench", "--models", "hard", "soft", "--encoders", "small", "fwm", "--batch", "16", "--large-batch", "4",
+    # batch 256: the patch gather's kernel engages (the smallest batch where compiled rows appear)
+    p = run("bench", "--models", "hard", "soft", "--encoders", "small", "fwm", "--batch", "256", "--large-batch", "4",
             "--steps", "1", "--reference-steps", "1", "--eval-episodes", "20", "--cubes-frames", "0", "--out", "b.json",
             cwd=tmp_path)
     res = json.loads((tmp_path / "b.json").read_text())
     assert {r["path"] for r in res["training"]} == {"fast", "reference"}
     # hard attention is not a factored-model binding: fwm rows are soft only
     assert {(r["encoder"], r["model"]) for r in res["training"]} == {("small", "hard"), ("small", "soft"), ("fwm", "soft")}
-    # compiled kernels add an eager-kernel row (and its ratio) per C-SWM model
+    # compiled kernels add an eager-kernel row (and its ratio) per C-SWM model; the factored model stays eager
     assert len(res["speedups"]) == (8 if res["kernels"] == "compiled" else 6)
+    assert all(r["kernels"] == "eager" for r in res["training"] if r["encoder"] == "fwm")
     assert res["eval"]["episodes"] == 20 and "speed-up" in p.stdout
     assert res["machine"]["allocator"]
 

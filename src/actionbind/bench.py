@@ -32,7 +32,7 @@ import torch
 
 from actionbind.config import FWMConfig, ModelConfig, TrainConfig
 from actionbind.models.loss import contrastive_loss
-from actionbind.models.fused import resolve_kernels, set_kernels
+from actionbind.models.fused import engages, resolve_kernels, set_kernels
 from actionbind.models.fwm import FactoredWorldModel
 from actionbind.models.world_model import WorldModel
 from actionbind.precision import autocast, resolve_precision, tune_cpu_allocator
@@ -166,7 +166,8 @@ def bench_training(cfg: BenchConfig, precision: str) -> list[dict]:
             if enc == "fwm" and binding not in ("copy", "soft"):
                 continue
             mcfg = FWMConfig(binding=binding) if enc == "fwm" else ModelConfig(binding=binding, encoder=enc)
-            kern = "eager" if enc == "fwm" else compiled
+            # the kernels training would run: eager for the factored model and where no kernel reaches its size
+            kern = "eager" if enc == "fwm" or not engages(B, mcfg.num_slots, enc == "small") else compiled
             # (path, precision, kernels): the fast path as training runs it, then its eager-kernel form, fp32,
             # and the reference; all timed in alternation.
             variants = [("fast", precision, kern), ("fast", precision, "eager"), ("fast", "fp32", kern)]
