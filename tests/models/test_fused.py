@@ -147,6 +147,28 @@ def test_compiled_mlp_tail_matches_eager(autocast, B, monkeypatch):
         assert rel(a, b) < (1e-1 if autocast else 1e-4)
 
 
+@needs_compiler
+@pytest.mark.parametrize("autocast", [False, True])
+def test_compiled_mlp_dot_matches_eager(autocast, monkeypatch):
+    monkeypatch.setattr(fused, "MIN_MLP_ROWS", 0)
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(*perturbed_gnn(2, H=96).edge)      # any C-SWM mlp: only its hidden block is used
+    pre = torch.randn(7, 5, 96, requires_grad=True)
+    q = torch.randn(7, 96, requires_grad=True)
+    w = torch.randn(7, 5)
+    out = []
+    for kernels in ("eager", "compiled"):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+            y = fused.mlp_dot(net, pre, q, kernels)
+        assert y.dtype == torch.float32 and y.shape == (7, 5)
+        grads = torch.autograd.grad((y * w).sum(), [pre, q] + list(net[2:4].parameters()))
+        out.append((y, grads))
+    (y0, g0), (y1, g1) = out
+    assert rel(y1, y0) < (3e-2 if autocast else 1e-5)
+    for a, b in zip(g1, g0):
+        assert rel(a, b) < (1e-1 if autocast else 1e-4)
+
+
 def test_wide_mlp_tail_uses_the_hidden_kernel(monkeypatch):
     def boom(*a, **k):
         raise AssertionError("fused tail used")
@@ -165,6 +187,7 @@ def test_small_batches_and_inference_stay_eager(monkeypatch):
     monkeypatch.setattr(fused.EdgeHiddenSum, "apply", boom)
     monkeypatch.setattr(fused.MLPHidden, "apply", boom)
     monkeypatch.setattr(fused.MLPTail, "apply", boom)
+    monkeypatch.setattr(fused.MLPDot, "apply", boom)
     g = perturbed_gnn(5)
     g.kernels = "compiled"
     z = torch.randn(4, 5, 2, requires_grad=True)                 # 80 edges < MIN_EDGES

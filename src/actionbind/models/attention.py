@@ -39,9 +39,10 @@ class ActionAttention(nn.Module):
             with torch.autocast(z.device.type, enabled=False):  # logits and weights in fp32
                 logits = torch.einsum("bkd,bd->bk", full_precision(k), full_precision(q)) * self.scale  # [B, K]
                 return torch.softmax(logits, dim=-1)            # [B, K]
-        h = fused.mlp_hidden(self.key, self.key[0](z), self.kernels, full=True)  # [B, K, H]
         last = self.key[-1]
         with torch.autocast(z.device.type, enabled=False):
-            q_in = (q @ last.weight.to(q.dtype)).to(h.dtype)    # [B, H]   W^T q, in the compute dtype
-            logits = torch.einsum("bkh,bh->bk", h, q_in) + (full_precision(q) @ last.bias)[:, None]  # [B, K]
-            return torch.softmax(logits * self.scale, dim=-1)   # [B, K]
+            q_in = q @ last.weight.to(q.dtype)                  # [B, H]   W^T q, in the compute dtype
+            q_bias = full_precision(q) @ last.bias              # [B]
+        logits = fused.mlp_dot(self.key, self.key[0](z), full_precision(q_in), self.kernels)  # [B, K] fp32
+        with torch.autocast(z.device.type, enabled=False):
+            return torch.softmax((logits + q_bias[:, None].to(logits.dtype)) * self.scale, dim=-1)  # [B, K]

@@ -17,7 +17,8 @@ gathers the small encoder's image patches):
 Every matmul's bias is added inside the kernel that follows it: oneDNN's addmm was ~40% slower than its mm on
 these shapes. The other MLPs' hidden blocks (ReLU, Linear, LayerNorm, ReLU) run as :class:`MLPHidden`; where the
 MLP ends in a narrow Linear (the D = 2 slot embeddings of the encoder and node MLPs), :class:`MLPTail` computes
-that Linear inside the LayerNorm kernels too, so neither the [N, H] hidden rows nor their gradient are written.
+that Linear inside the LayerNorm kernels too, so neither the [N, H] hidden rows nor their gradient are written;
+:class:`MLPDot` does the same for the key MLP, whose folded last Linear is a per-sample dot with the query.
 Column sums for parameter gradients come out of the kernels as partial sums over blocks of rows.
 
 Edges are stored sender-shift-major, [B, S=K-1, K, H]: edge (s, i) goes from slot (i + s + 1) % K to slot i, so
@@ -165,6 +166,30 @@ def _proj_weight_grad(go: torch.Tensor, u: torch.Tensor, b2: torch.Tensor, mean:
     return tuple((go[:, d:d + 1] * h).view(N // rows, rows, H).sum(1) for d in range(go.shape[1]))
 
 
+def _ln_relu_dot_forward(u: torch.Tensor, b2: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor, eps: float,
+                         q: torch.Tensor):
+    """u [B, K, H] -> (<relu(LN(u + b2))_bk, q_b> [B, K] fp32, mean, rstd [B, K, 1]): the attention logits of
+    the key MLP's hidden rows against the folded query q [B, H] fp32, without writing the rows."""
+    uf = u.float() + b2
+    mean, rstd = _ln_stats(uf, eps)
+    return (torch.relu((uf - mean) * rstd * gamma + beta) * q[:, None, :]).sum(-1), mean, rstd
+
+
+def _ln_relu_dot_backward(gl: torch.Tensor, u: torch.Tensor, b2: torch.Tensor, mean: torch.Tensor,
+                          rstd: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor, q: torch.Tensor, rows: int):
+    """:func:`_ln_relu_backward` of the rows [B*K, H] from the logits' gradient gl [B, K]."""
+    B, K, H = u.shape
+    g = (gl[:, :, None] * q[:, None, :]).view(B * K, H)
+    return _ln_relu_backward(g, u.view(B * K, H), b2, mean.view(B * K, 1), rstd.view(B * K, 1), gamma, beta, rows)
+
+
+def _dot_query_grad(gl: torch.Tensor, u: torch.Tensor, b2: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor,
+                    gamma: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
+    """The folded query's gradient sum_k gl_bk relu(LN(u + b2))_bk [B, H] fp32, the rows recomputed from u."""
+    xhat, mask = _xhat_mask(u.float() + b2, mean, rstd, gamma, beta)
+    return (torch.where(mask, xhat * gamma + beta, 0.0) * gl[:, :, None]).sum(1)
+
+
 def _patches(obs: torch.Tensor, k: int, dtype: torch.dtype) -> torch.Tensor:
     """Disjoint k x k patches of images [B, C, H, W] (uint8 or float) -> [B, H/k, W/k, C*k*k] in ``dtype``."""
     B, C, H, W = obs.shape
@@ -175,6 +200,7 @@ def _patches(obs: torch.Tensor, k: int, dtype: torch.dtype) -> torch.Tensor:
 _KERNELS = {f.__name__[1:]: f for f in (_pairs_forward, _norm_forward, _ln_weight_grad_parts, _ln_bias_grad_parts,
                                         _norm_backward, _pairs_backward, _ln_relu_forward, _ln_relu_backward,
                                         _ln_relu_proj_forward, _ln_relu_proj_backward, _proj_weight_grad,
+                                        _ln_relu_dot_forward, _ln_relu_dot_backward, _dot_query_grad,
                                         _patches)}
 
 
@@ -363,3 +389,43 @@ def mlp_tail(mlp: torch.nn.Sequential, pre: torch.Tensor, kernels: str) -> torch
     h = mlp_hidden(mlp, pre, kernels, full=True)                 # [..., H] fp32
     with torch.autocast(h.device.type, enabled=False):
         return torch.nn.functional.linear(h, lin3.weight, lin3.bias)  # [..., D] fp32
+
+
+class MLPDot(torch.autograd.Function):
+    """<relu(LN(relu(pre) W2^T + b2))_bk, q_b> for pre [B, K, H] and q [B, H] fp32 -> [B, K] fp32: the key MLP's
+    hidden block and the attention logits against the folded query in the same kernels (:class:`MLPTail`'s idea
+    with a per-sample last row)."""
+
+    @staticmethod
+    def forward(ctx, pre, q, w2, b2, gamma, beta, eps, dtype):
+        B, K, H = pre.shape
+        h1, w2c, u = _relu_matmul(pre.reshape(B * K, H), w2, dtype)  # [B*K, H] each but w2c
+        out, mean, rstd = _compiled("ln_relu_dot_forward")(u.view(B, K, H), b2, gamma, beta, eps, q)  # [B, K]
+        ctx.save_for_backward(h1, u, b2, mean, rstd, w2c, gamma, beta, q)
+        ctx.pre_dtype = pre.dtype
+        return out
+
+    @staticmethod
+    def backward(ctx, gl):
+        h1, u, b2, mean, rstd, w2c, gamma, beta, q = ctx.saved_tensors
+        B, K = gl.shape
+        gl = gl.float().contiguous()                             # [B, K]
+        uk = u.view(B, K, -1)
+        du, d_b2, d_beta, d_gamma = _compiled("ln_relu_dot_backward")(gl, uk, b2, mean, rstd, gamma, beta, q,
+                                                                       math.gcd(B * K, 32))
+        d_q = _compiled("dot_query_grad")(gl, uk, b2, mean, rstd, gamma, beta)  # [B, H]
+        d_pre, d_w2 = _relu_matmul_backward(du, h1, w2c, ctx.pre_dtype)
+        return (d_pre.view(B, K, -1), d_q, d_w2, d_b2.sum(0), d_gamma.sum(0), d_beta.sum(0), None, None)
+
+
+def mlp_dot(mlp: torch.nn.Sequential, pre: torch.Tensor, q: torch.Tensor, kernels: str) -> torch.Tensor:
+    """<hidden(pre)_bk, q_b> [B, K] fp32 for pre [B, K, H] and q [B, H]: :func:`mlp_hidden` (upcast) dotted with
+    q, through :class:`MLPDot` for large CPU training batches with compiled kernels."""
+    _, _, lin2, norm, _, _ = mlp
+    B, K, H = pre.shape
+    if use_compiled(kernels, pre, B * K, MIN_MLP_ROWS):
+        return MLPDot.apply(pre, q.float(), lin2.weight, lin2.bias, norm.weight, norm.bias, norm.eps,
+                            compute_dtype(pre, pre.dtype))
+    h = mlp_hidden(mlp, pre, kernels, full=True)                 # [B, K, H]
+    with torch.autocast(h.device.type, enabled=False):
+        return torch.einsum("bkh,bh->bk", h, q.to(h.dtype))      # [B, K]
