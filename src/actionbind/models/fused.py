@@ -304,6 +304,12 @@ def _relu_matmul(pre: torch.Tensor, w2: torch.Tensor, dtype: torch.dtype):
     return h1, w2c, torch.mm(h1, w2c.t())                        # [N, H] u
 
 
+def _block_rows(n: int) -> int:
+    """Rows per partial sum of the kernels' column sums: blocks of 32 (8-64 are equally fast, 128+ twice as slow),
+    or what divides ``n`` (every kernel shape is static, so this is a constant per compiled kernel)."""
+    return math.gcd(n, 32)
+
+
 def _relu_matmul_backward(du: torch.Tensor, h1: torch.Tensor, w2c: torch.Tensor, pre_dtype: torch.dtype):
     """Gradients of pre ([N, H], ``pre_dtype``) and of W2 ([H, H] fp32) from du = d u."""
     d_w2 = (du.t() @ h1).float()                                 # [H, H]
@@ -326,7 +332,7 @@ class MLPHidden(torch.autograd.Function):
     def backward(ctx, g):
         h1, u, b2, mean, rstd, w2c, gamma, beta = ctx.saved_tensors
         du, d_b2, d_beta, d_gamma = _compiled("ln_relu_backward")(g.contiguous(), u, b2, mean, rstd, gamma, beta,
-                                                                   math.gcd(u.shape[0], 32))  # [N, H], [N/r, H] x3
+                                                                   _block_rows(u.shape[0]))  # [N, H], [N/r, H] x3
         d_pre, d_w2 = _relu_matmul_backward(du, h1, w2c, ctx.pre_dtype)
         return d_pre, d_w2, d_b2.sum(0), d_gamma.sum(0), d_beta.sum(0), None, None, None
 
@@ -364,7 +370,7 @@ class MLPTail(torch.autograd.Function):
     def backward(ctx, go):
         h1, u, b2, mean, rstd, w2c, gamma, beta, w3 = ctx.saved_tensors
         go = go.float().contiguous()                             # [N, D]
-        rows = math.gcd(u.shape[0], 32)
+        rows = _block_rows(u.shape[0])
         du, d_b2, d_beta, d_gamma = _compiled("ln_relu_proj_backward")(go, u, b2, mean, rstd, gamma, beta, w3, rows)
         d_w3 = torch.stack([p.sum(0) for p in _compiled("proj_weight_grad")(go, u, b2, mean, rstd, gamma, beta,
                                                                             rows)])  # [D, H]
@@ -412,7 +418,7 @@ class MLPDot(torch.autograd.Function):
         gl = gl.float().contiguous()                             # [B, K]
         uk = u.view(B, K, -1)
         du, d_b2, d_beta, d_gamma = _compiled("ln_relu_dot_backward")(gl, uk, b2, mean, rstd, gamma, beta, q,
-                                                                       math.gcd(B * K, 32))
+                                                                       _block_rows(B * K))
         d_q = _compiled("dot_query_grad")(gl, uk, b2, mean, rstd, gamma, beta)  # [B, H]
         d_pre, d_w2 = _relu_matmul_backward(du, h1, w2c, ctx.pre_dtype)
         return (d_pre.view(B, K, -1), d_q, d_w2, d_b2.sum(0), d_gamma.sum(0), d_beta.sum(0), None, None)
