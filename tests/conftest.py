@@ -1,7 +1,12 @@
 import numpy as np
 import pytest
+import torch
 
 from actionbind.data.collect import collect_gridworld
+
+# A compiled kernel that ran out of recompiles would silently run as eager Python, and a compiled-vs-eager test
+# would then compare eager with eager: make that an error.
+torch._dynamo.config.fail_on_recompile_limit_hit = True
 
 
 @pytest.fixture(scope="session")

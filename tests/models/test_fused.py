@@ -1,11 +1,12 @@
-"""The compiled edge kernels and the folded attention keys against the eager paths they replace."""
+"""The compiled edge kernels, the kernel switch and the folded attention keys against the eager paths they
+replace (the MLP kernels: test_fused_mlp.py)."""
 
 import pytest
 import torch
 
 from actionbind.config import ModelConfig
 from actionbind.errors import ActionbindError
-from actionbind.models import fused
+from actionbind.models import fused, fused_mlp
 from actionbind.models.attention import ActionAttention
 from actionbind.models.gnn import TransitionGNN
 from actionbind.models.loss import contrastive_loss
@@ -104,90 +105,29 @@ def test_compiled_patch_gather_matches_eager(dtype):
 
 
 @needs_compiler
-@pytest.mark.parametrize("autocast", [False, True])
-def test_compiled_mlp_hidden_matches_eager(autocast, monkeypatch):
-    monkeypatch.setattr(fused, "MIN_MLP_ROWS", 0)
-    torch.manual_seed(0)
-    net = torch.nn.Sequential(*perturbed_gnn(2, H=96).node)       # a C-SWM mlp with trained-looking LayerNorm
-    pre = torch.randn(6, 5, 96, requires_grad=True)
-    w = torch.randn(6, 5, 96)
-    out = []
-    for kernels in ("eager", "compiled"):
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-            h = fused.mlp_hidden(net, pre, kernels, full=True)
-        assert h.dtype == torch.float32 and h.shape == (6, 5, 96)
-        grads = torch.autograd.grad((h * w).sum(), [pre] + list(net[2:4].parameters()))
-        out.append((h, grads))
-    (h0, g0), (h1, g1) = out
-    tol = 3e-2 if autocast else 1e-5
-    assert rel(h1, h0) < tol
-    for a, b in zip(g1, g0):
-        assert rel(a, b) < (1e-1 if autocast else 1e-4)
+def test_compiled_kernels_have_their_own_recompile_limit(monkeypatch):
+    # conftest makes Dynamo raise instead of silently running eager past the limit; the default limit (8)
+    # would allow two shapes, so raising here shows that compiled()'s own limit is the one in force.
+    def double(x):
+        return x * 2
 
-
-@needs_compiler
-@pytest.mark.parametrize("autocast", [False, True])
-@pytest.mark.parametrize("B", [6, 7])                           # 30 rows: blocks of 2; 35 rows: blocks of 1
-def test_compiled_mlp_tail_matches_eager(autocast, B, monkeypatch):
-    monkeypatch.setattr(fused, "MIN_MLP_ROWS", 0)
-    torch.manual_seed(0)
-    net = torch.nn.Sequential(*perturbed_gnn(2, H=96).node)       # ends in a D = 2 Linear: the fused tail
-    pre = torch.randn(B, 5, 96, requires_grad=True)
-    w = torch.randn(B, 5, 2)
-    out = []
-    for kernels in ("eager", "compiled"):
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-            y = fused.mlp_tail(net, pre, kernels)
-        assert y.dtype == torch.float32 and y.shape == (B, 5, 2)
-        grads = torch.autograd.grad((y * w).sum(), [pre] + list(net[2:].parameters()))
-        out.append((y, grads))
-    (y0, g0), (y1, g1) = out
-    assert rel(y1, y0) < (3e-2 if autocast else 1e-5)
-    for a, b in zip(g1, g0):
-        assert rel(a, b) < (1e-1 if autocast else 1e-4)
-
-
-@needs_compiler
-@pytest.mark.parametrize("autocast", [False, True])
-def test_compiled_mlp_dot_matches_eager(autocast, monkeypatch):
-    monkeypatch.setattr(fused, "MIN_MLP_ROWS", 0)
-    torch.manual_seed(0)
-    net = torch.nn.Sequential(*perturbed_gnn(2, H=96).edge)      # any C-SWM mlp: only its hidden block is used
-    pre = torch.randn(7, 5, 96, requires_grad=True)
-    q = torch.randn(7, 96, requires_grad=True)
-    w = torch.randn(7, 5)
-    out = []
-    for kernels in ("eager", "compiled"):
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-            y = fused.mlp_dot(net, pre, q, kernels)
-        assert y.dtype == torch.float32 and y.shape == (7, 5)
-        grads = torch.autograd.grad((y * w).sum(), [pre, q] + list(net[2:4].parameters()))
-        out.append((y, grads))
-    (y0, g0), (y1, g1) = out
-    assert rel(y1, y0) < (3e-2 if autocast else 1e-5)
-    for a, b in zip(g1, g0):
-        assert rel(a, b) < (1e-1 if autocast else 1e-4)
-
-
-def test_wide_mlp_tail_uses_the_hidden_kernel(monkeypatch):
-    def boom(*a, **k):
-        raise AssertionError("fused tail used")
-    monkeypatch.setattr(fused, "MIN_MLP_ROWS", 0)
-    monkeypatch.setattr(fused.MLPTail, "apply", boom)
-    calls = []
-    monkeypatch.setattr(fused, "mlp_hidden", lambda *a, **k: calls.append(1) or torch.zeros(3, 64))
-    net = torch.nn.Sequential(*perturbed_gnn(2, H=64).edge)      # ends in a 64-wide Linear
-    y = fused.mlp_tail(net, torch.randn(3, 64, requires_grad=True), "compiled")
-    assert calls and y.shape == (3, 64)
+    kernel = fused.compiled(double)
+    monkeypatch.setattr(fused, "RECOMPILE_LIMIT", 1)
+    assert torch.equal(kernel(torch.ones(3)), torch.full((3,), 2.0))
+    with pytest.raises(Exception, match="recompile_limit|RecompileLimit"):
+        kernel(torch.ones(4))
+    monkeypatch.setattr(fused, "RECOMPILE_LIMIT", 64)
+    assert fused.RECOMPILE_LIMIT > torch._dynamo.config.recompile_limit
+    assert torch.equal(kernel(torch.ones(4)), torch.full((4,), 2.0))
 
 
 def test_small_batches_and_inference_stay_eager(monkeypatch):
     def boom(*a, **k):
         raise AssertionError("fused path used")
     monkeypatch.setattr(fused.EdgeHiddenSum, "apply", boom)
-    monkeypatch.setattr(fused.MLPHidden, "apply", boom)
-    monkeypatch.setattr(fused.MLPTail, "apply", boom)
-    monkeypatch.setattr(fused.MLPDot, "apply", boom)
+    monkeypatch.setattr(fused_mlp.MLPHidden, "apply", boom)
+    monkeypatch.setattr(fused_mlp.MLPTail, "apply", boom)
+    monkeypatch.setattr(fused_mlp.MLPDot, "apply", boom)
     g = perturbed_gnn(5)
     g.kernels = "compiled"
     z = torch.randn(4, 5, 2, requires_grad=True)                 # 80 edges < MIN_EDGES

@@ -16,7 +16,7 @@ import math
 import torch
 from torch import nn
 
-from actionbind.models import fused
+from actionbind.models import fused_mlp
 from actionbind.models.encoders import full_precision, mlp
 
 
@@ -29,7 +29,7 @@ class ActionAttention(nn.Module):
         self.value = mlp(action_dim, hidden, value_dim) if value_dim else None
         self.scale = 1.0 / math.sqrt(key_dim)
         self.kernels = "eager"
-        """``compiled``: large CPU training batches run the key MLP through :func:`fused.mlp_hidden`."""
+        """``compiled``: large CPU training batches run the key MLP through :func:`fused_mlp.mlp_dot`."""
 
     def weights(self, z: torch.Tensor, action: torch.Tensor, reference: bool = False) -> torch.Tensor:
         """Attention over slots: z [B, K, D], action [B, A] -> alpha [B, K] fp32, rows sum to one."""
@@ -43,6 +43,6 @@ class ActionAttention(nn.Module):
         with torch.autocast(z.device.type, enabled=False):
             q_in = q @ last.weight.to(q.dtype)                  # [B, H]   W^T q, in the compute dtype
             q_bias = full_precision(q) @ last.bias              # [B]
-        logits = fused.mlp_dot(self.key, self.key[0](z), full_precision(q_in), self.kernels)  # [B, K] fp32
+        logits = fused_mlp.mlp_dot(self.key, self.key[0](z), full_precision(q_in), self.kernels)  # [B, K] fp32
         with torch.autocast(z.device.type, enabled=False):
             return torch.softmax((logits + q_bias[:, None].to(logits.dtype)) * self.scale, dim=-1)  # [B, K]

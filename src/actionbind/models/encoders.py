@@ -11,7 +11,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from actionbind.models import fused
+from actionbind.models import fused, fused_mlp
 from actionbind.precision import compute_dtype
 
 
@@ -57,7 +57,7 @@ class Encoder(nn.Module):
         self.patchify = kind == "small"  # stride == kernel: the first conv is a matmul over disjoint patches
         self.kernels = "eager"
         """``compiled``: large CPU training batches gather patches with :func:`fused.patches` and run the object
-        MLP through :func:`fused.mlp_hidden`."""
+        MLP through :func:`fused_mlp.mlp_tail`."""
 
     def extract(self, obs: torch.Tensor, reference: bool = False) -> torch.Tensor:
         """Slot maps [B, K, h, w] of float obs in [0, 1] or uint8 obs in [0, 255]. The small encoder's first conv
@@ -87,7 +87,7 @@ class Encoder(nn.Module):
     def forward(self, obs: torch.Tensor, reference: bool = False) -> torch.Tensor:
         maps = self.extract(obs, reference)                     # [B, K, h, w]
         pre = self.mlp[0](maps.flatten(2))                      # [B, K, H]
-        return fused.mlp_tail(self.mlp, pre, self.kernels)      # [B, K, D] fp32
+        return fused_mlp.mlp_tail(self.mlp, pre, self.kernels)  # [B, K, D] fp32
 
 
 def full_precision(x: torch.Tensor) -> torch.Tensor:

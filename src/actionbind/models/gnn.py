@@ -26,7 +26,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from actionbind.models import fused
+from actionbind.models import fused, fused_mlp
 from actionbind.models.encoders import full_precision, mlp
 from actionbind.precision import compute_dtype
 
@@ -45,7 +45,7 @@ class TransitionGNN(nn.Module):
         self.register_buffer("shift_send", fused.shift_senders(num_slots), persistent=False)
         self.kernels = "eager"
         """``compiled``: CPU training steps with at least ``fused.MIN_EDGES`` edges run the edge MLP through
-        :mod:`actionbind.models.fused`, large node batches :func:`fused.mlp_hidden` (see
+        :mod:`actionbind.models.fused`, large node batches :func:`fused_mlp.mlp_tail` (see
         :func:`fused.set_kernels`)."""
 
     # -- fast path -----------------------------------------------------------------------------------
@@ -100,7 +100,7 @@ class TransitionGNN(nn.Module):
 
     def node_out(self, pre: torch.Tensor) -> torch.Tensor:
         """Rest of the node MLP from the first Linear's pre-activation: [..., H] -> [..., D] fp32."""
-        return fused.mlp_tail(self.node, pre, self.kernels)     # [..., D] fp32
+        return fused_mlp.mlp_tail(self.node, pre, self.kernels)  # [..., D] fp32
 
     def forward(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Predicted change dz for per-slot actions [B, K, A] (or one action [B, A] shared by all slots)."""
