@@ -1,6 +1,7 @@
 """``actionbind bench``: throughput, FLOPs and speed-ups of the fast paths over their references.
 
-Everything is measured side by side in one process on this machine:
+Everything is measured side by side in one process on this machine, the training steps and the evaluation on
+the CPU or on a CUDA device (``--device``):
 
 * the matmul peak of the machine in fp32 and in the reduced precision (a large square matmul);
 * per model (copy / soft / hard) and encoder (small / large; fwm: the factored model): ms per training step (forward, backward,
@@ -35,7 +36,7 @@ from actionbind.models.loss import contrastive_loss
 from actionbind.models.fused import engages, resolve_kernels, set_kernels
 from actionbind.models.fwm import FactoredWorldModel
 from actionbind.models.world_model import WorldModel
-from actionbind.precision import autocast, resolve_precision, tune_cpu_allocator
+from actionbind.precision import autocast, resolve_device, resolve_precision, tune_cpu_allocator
 
 
 @dataclass(frozen=True)
@@ -67,29 +68,43 @@ class BenchConfig:
     cubes_collect_episodes: int = 200
     """Also time collecting this many 3D Cubes episodes (101 frames each) with the fast renderer in one worker
     process per CPU core, start-up included (0: skip)."""
+    device: str = "auto"
+    """Device of the training-step and evaluation benchmarks: cpu, cuda (cuda:N) or auto (cuda when available).
+    On CUDA the kernels are eager, the reduced precision is AMP (bf16, or fp16 with a gradient scaler) and each
+    timed step ends with a device synchronisation; rendering and collection always run on the CPU."""
     threads: int = 0
     """torch threads (0: default)."""
     out: str = ""
     """Also write the results as JSON to this file."""
 
 
-def matmul_peak(dtype: torch.dtype, n: int = 2048, reps: int = 10) -> float:
-    """Achieved FLOP/s of an n x n x n matmul in ``dtype`` (best of ``reps``)."""
-    a, b = torch.randn(n, n).to(dtype), torch.randn(n, n).to(dtype)
+def synchronize(device: torch.device) -> None:
+    """Wait for the device's queued work (CUDA runs asynchronously; a no-op on the CPU)."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def matmul_peak(dtype: torch.dtype, device: torch.device = torch.device("cpu"), reps: int = 10) -> float:
+    """Achieved FLOP/s of an n x n x n matmul in ``dtype`` (best of ``reps``; n = 2048 on the CPU, 8192 on a
+    GPU, which a 2048 cube leaves mostly idle)."""
+    n = 8192 if device.type == "cuda" else 2048
+    a, b = torch.randn(n, n, device=device).to(dtype), torch.randn(n, n, device=device).to(dtype)
     a @ b
+    synchronize(device)
     best = float("inf")
     for _ in range(reps):
         t = time.perf_counter()
         a @ b
+        synchronize(device)
         best = min(best, time.perf_counter() - t)
     return 2 * n ** 3 / best
 
 
-def matmul_peaks(precision: str) -> dict[str, float]:
+def matmul_peaks(precision: str, device: torch.device = torch.device("cpu")) -> dict[str, float]:
     """fp32 and reduced-precision matmul peaks (printed)."""
-    out = {"fp32": matmul_peak(torch.float32)}
+    out = {"fp32": matmul_peak(torch.float32, device)}
     if precision != "fp32":
-        out[precision] = matmul_peak(torch.bfloat16 if precision == "bf16" else torch.float16)
+        out[precision] = matmul_peak(torch.bfloat16 if precision == "bf16" else torch.float16, device)
     print("matmul peak: " + ", ".join(f"{k} {v / 1e9:.0f} GFLOP/s" for k, v in out.items()))
     return out
 
@@ -115,25 +130,29 @@ def _fwm_batch(cfg: FWMConfig, B: int):
 
 
 def train_step_closure(cfg: ModelConfig | FWMConfig, B: int, precision: str, reference: bool,
-                       kernels: str = "eager") -> tuple[Callable[[], None], int]:
-    """One configuration's training step (forward, backward, Adam) as a closure, and its FLOPs per step."""
+                       kernels: str = "eager", device: torch.device = torch.device("cpu"),
+                       ) -> tuple[Callable[[], None], int]:
+    """One configuration's training step (forward, backward, Adam; as ``actionbind train`` runs it, with
+    fp16's gradient scaler) as a closure that returns once the device is done, and its FLOPs per step."""
     from torch.utils.flop_counter import FlopCounterMode
 
     torch.manual_seed(0)
     factored = isinstance(cfg, FWMConfig)
-    model = FactoredWorldModel(cfg) if factored else WorldModel(cfg)
+    model = (FactoredWorldModel(cfg) if factored else WorldModel(cfg)).to(device)
     set_kernels(model, kernels)
     opt = torch.optim.Adam(model.parameters(), lr=5e-4, fused=not reference)
-    obs, a, nxt, perm = _fwm_batch(cfg, B) if factored else _batch(cfg, B)
-    dev = torch.device("cpu")
+    scaler = torch.amp.GradScaler(device.type, enabled=precision == "fp16")
+    obs, a, nxt, perm = (t.to(device) for t in (_fwm_batch(cfg, B) if factored else _batch(cfg, B)))
     mode = "slot_mean" if factored else "per_slot"
 
     def step():
-        with autocast(dev, precision):
+        with autocast(device, precision):
             loss, _ = contrastive_loss(model, obs, a, nxt, perm, mode=mode, reference=reference)
         opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+        scaler.scale(loss).backward()
+        scaler.step(opt)
+        scaler.update()
+        synchronize(device)
 
     with FlopCounterMode(display=False) as fc:
         step()
@@ -157,9 +176,9 @@ def time_interleaved(steps: dict[str, Callable[[], None]], rounds: dict[str, int
     return {k: statistics.median(v) for k, v in times.items()}
 
 
-def bench_training(cfg: BenchConfig, precision: str) -> list[dict]:
+def bench_training(cfg: BenchConfig, precision: str, device: torch.device = torch.device("cpu")) -> list[dict]:
     rows = []
-    compiled = resolve_kernels(cfg.kernels, torch.device("cpu"))
+    compiled = resolve_kernels(cfg.kernels, device)
     for enc in cfg.encoders:
         B = cfg.batch if enc == "small" else cfg.large_batch
         for binding in cfg.models:
@@ -176,14 +195,14 @@ def bench_training(cfg: BenchConfig, precision: str) -> list[dict]:
             variants = list(dict.fromkeys(variants))
             closures, flops = {}, {}
             for v in variants:
-                closures[v], flops[v] = train_step_closure(mcfg, B, v[1], v[0] == "reference", v[2])
+                closures[v], flops[v] = train_step_closure(mcfg, B, v[1], v[0] == "reference", v[2], device)
             secs = time_interleaved(closures, {v: cfg.reference_steps if v[0] == "reference" else cfg.steps
                                                for v in variants})
             for (path, prec, k) in variants:
                 sec = secs[(path, prec, k)]
                 r = {"ms_per_step": 1000 * sec, "transitions_per_s": B / sec, "flops_per_step": flops[(path, prec, k)],
                      "flop_per_s": flops[(path, prec, k)] / sec}
-                r.update(model=binding, encoder=enc, batch=B, path=path, precision=prec, kernels=k)
+                r.update(model=binding, encoder=enc, batch=B, path=path, precision=prec, kernels=k, device=str(device))
                 rows.append(r)
                 print(f"  {enc:5s} {binding:4s} {path:9s} {prec:4s} {k:8s} {r['ms_per_step']:9.1f} ms/step "
                       f"{r['transitions_per_s']:8.0f} tr/s {r['flops_per_step'] / 1e9:7.1f} GFLOP "
@@ -211,7 +230,7 @@ def speedups(rows: list[dict]) -> list[dict]:
     return out
 
 
-def bench_eval(episodes: int, precision: str) -> dict:
+def bench_eval(episodes: int, precision: str, device: torch.device = torch.device("cpu")) -> dict:
     """Seconds to evaluate an untrained hard-attention model on a fresh Shapes eval set."""
     from actionbind.data.collect import collect_gridworld
     from actionbind.evaluate import evaluate
@@ -227,10 +246,10 @@ def bench_eval(episodes: int, precision: str) -> dict:
         runs.save_config(run, tcfg, "bench")
         torch.manual_seed(0)
         runs.save_weights(WorldModel(tcfg.model).state_dict(), run / "model.safetensors")
-        out = {"episodes": episodes, "collect_seconds": collect_s}
+        out = {"episodes": episodes, "collect_seconds": collect_s, "device": str(device)}
         for prec in dict.fromkeys(["fp32", precision]):
             t = time.perf_counter()
-            res = evaluate(run, data["path"], precision=prec, save=False)
+            res = evaluate(run, data["path"], precision=prec, save=False, device=str(device))
             out[f"eval_seconds_{prec}"] = time.perf_counter() - t
             out[f"encode_seconds_{prec}"] = res["encode_seconds"]
     return out
@@ -260,14 +279,17 @@ def run_bench(cfg: BenchConfig) -> dict:
         torch.set_num_threads(cfg.threads)
     from actionbind.runs import run_metadata
 
-    precision = resolve_precision(cfg.precision, torch.device("cpu"))
-    results: dict = {"machine": run_metadata(allocator=tune_cpu_allocator()), "precision": precision,
-                     "kernels": resolve_kernels(cfg.kernels, torch.device("cpu"))}
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, reduced precision: {precision}")
-    before = matmul_peaks(precision)
+    device = resolve_device(cfg.device)
+    precision = resolve_precision(cfg.precision, device)
+    results: dict = {"machine": run_metadata(allocator=tune_cpu_allocator()), "device": str(device),
+                     "precision": precision, "kernels": resolve_kernels(cfg.kernels, device)}
+    where = (f"{torch.cuda.get_device_name(device)} ({device})" if device.type == "cuda"
+             else f"{torch.get_num_threads()} threads")
+    print(f"torch {torch.__version__}, {where}, reduced precision: {precision}")
+    before = matmul_peaks(precision, device)
     print("training steps (median of interleaved steps):")
-    rows = bench_training(cfg, precision)
-    after = matmul_peaks(precision)
+    rows = bench_training(cfg, precision, device)
+    after = matmul_peaks(precision, device)
     # The host's speed drifts: the fraction of peak uses the faster of the two peak measurements.
     peak = {k: max(before[k], after[k]) for k in before}
     results["matmul_peak_flop_per_s"] = peak
@@ -285,7 +307,7 @@ def run_bench(cfg: BenchConfig) -> dict:
         print(f"  {r['encoder']:5s} {r['model']:4s} {r['path']:9s} {r['precision']:4s} {r['kernels']:8s}: "
               f"{100 * r['peak_fraction']:.0f}% of the {r['precision']} matmul peak")
     if cfg.eval_episodes:
-        results["eval"] = bench_eval(cfg.eval_episodes, precision)
+        results["eval"] = bench_eval(cfg.eval_episodes, precision, device)
         print("evaluation (1/5/10 steps + slot correlation): " + json.dumps(results["eval"]))
     if cfg.cubes_frames:
         from actionbind.envs.cubes_render import compare_renderers

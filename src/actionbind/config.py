@@ -138,7 +138,8 @@ class TrainConfig:
     seed: int = 0
     """Training seed (weights, shuffling, negatives); the paper uses 0..19."""
     precision: Precision = "auto"
-    """auto: bf16 autocast on CPUs with AMX/AVX512-BF16, fp16 AMP on CUDA, else fp32."""
+    """auto: bf16 autocast on CPUs with AMX/AVX512-BF16, on CUDA bf16 AMP (fp16 with a gradient scaler
+    where the GPU lacks bf16), else fp32."""
     kernels: Literal["auto", "compiled", "eager"] = "auto"
     """CPU kernels of C-SWM training steps: compiled (the edge MLP, the MLPs' hidden blocks and the patch gather
     fused by torch.compile for large batches; needs a C++ compiler), eager, or auto (compiled where a compiler

@@ -1,0 +1,44 @@
+"""The benchmark's building blocks (the end-to-end run is the CLI smoke test in test_cli.py)."""
+
+import pytest
+import torch
+
+from actionbind.bench import BenchConfig, matmul_peak, run_bench, speedups, train_step_closure
+from actionbind.config import ModelConfig
+from actionbind.errors import ActionbindError
+
+
+def test_train_step_closure_trains_on_the_requested_device():
+    cfg = ModelConfig(binding="hard", hidden=32)
+    step, flops = train_step_closure(cfg, 8, "fp32", reference=False, device=torch.device("cpu"))
+    assert flops > 0
+    step()  # forward, backward and an Adam update run without error
+
+
+def test_reference_and_fast_steps_count_different_flops():
+    cfg = ModelConfig(binding="hard", hidden=32)
+    _, fast = train_step_closure(cfg, 8, "fp32", reference=False)
+    _, ref = train_step_closure(cfg, 8, "fp32", reference=True)
+    assert ref > fast  # the reference runs K full GNN passes
+
+
+def test_matmul_peak_is_a_positive_rate():
+    assert matmul_peak(torch.float32, torch.device("cpu"), reps=1) > 0
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the error where CUDA is missing")
+def test_cuda_bench_without_cuda_is_a_clear_error():
+    with pytest.raises(ActionbindError, match="CUDA is not available"):
+        run_bench(BenchConfig(device="cuda", eval_episodes=0, cubes_frames=0))
+
+
+def test_speedups_pair_each_fast_row_with_its_reference():
+    row = dict(model="hard", encoder="small")
+    rows = [dict(row, path="reference", precision="fp32", kernels="eager", ms_per_step=1000.0),
+            dict(row, path="fast", precision="bf16", kernels="compiled", ms_per_step=50.0),
+            dict(row, path="fast", precision="bf16", kernels="eager", ms_per_step=100.0)]
+    out = {(s["precision"], s["kernels"]): s for s in speedups(rows)}
+    assert out[("bf16", "compiled")]["speedup_over_fp32_reference"] == pytest.approx(20.0)
+    assert out[("bf16", "compiled")]["speedup_over_eager_kernels"] == pytest.approx(2.0)
+    assert out[("bf16", "eager")]["speedup_over_fp32_reference"] == pytest.approx(10.0)
+    assert "speedup_over_eager_kernels" not in out[("bf16", "eager")]
