@@ -6,7 +6,8 @@ from actionbind.data.collect import collect_gridworld
 
 # A compiled kernel that ran out of recompiles would silently run as eager Python, and a compiled-vs-eager test
 # would then compare eager with eager: make that an error.
-torch._dynamo.config.fail_on_recompile_limit_hit = True
+_FAIL = "fail_on_recompile_limit_hit"
+setattr(torch._dynamo.config, _FAIL if hasattr(torch._dynamo.config, _FAIL) else "fail_on_cache_limit_hit", True)
 
 
 @pytest.fixture(scope="session")

@@ -114,10 +114,10 @@ def test_compiled_kernels_have_their_own_recompile_limit(monkeypatch):
     kernel = fused.compiled(double)
     monkeypatch.setattr(fused, "RECOMPILE_LIMIT", 1)
     assert torch.equal(kernel(torch.ones(3)), torch.full((3,), 2.0))
-    with pytest.raises(Exception, match="recompile_limit|RecompileLimit"):
+    with pytest.raises(Exception, match="recompile_limit|RecompileLimit|cache_size_limit|CacheLimit"):
         kernel(torch.ones(4))
     monkeypatch.setattr(fused, "RECOMPILE_LIMIT", 64)
-    assert fused.RECOMPILE_LIMIT > torch._dynamo.config.recompile_limit
+    assert fused.RECOMPILE_LIMIT > getattr(torch._dynamo.config, fused._LIMIT)
     assert torch.equal(kernel(torch.ones(4)), torch.full((4,), 2.0))
 
 

@@ -124,6 +124,9 @@ kernel as eager Python (about 10x slower) without an error: a process that train
 slow down silently."""
 
 
+_LIMIT = "recompile_limit" if hasattr(torch._dynamo.config, "recompile_limit") else "cache_size_limit"  # older name
+
+
 @functools.cache
 def compiled(fn):
     """``fn`` built by Inductor for static shapes (one build per shape, dtype and constant argument, cached on
@@ -132,12 +135,13 @@ def compiled(fn):
 
     @functools.wraps(fn)
     def run(*args):
-        config = torch._dynamo.config                            # set and restored by hand: config.patch cost
-        default, config.recompile_limit = config.recompile_limit, RECOMPILE_LIMIT  # 25 us a call, this 5
+        config = torch._dynamo.config         # set and restored by hand: config.patch cost 25 us a call, this 5
+        default = getattr(config, _LIMIT)
+        setattr(config, _LIMIT, RECOMPILE_LIMIT)
         try:
             return kernel(*args)
         finally:
-            config.recompile_limit = default
+            setattr(config, _LIMIT, default)
     return run
 
 
