@@ -40,10 +40,14 @@ def test_collect_train_eval(data_dir, preset):
 
 def test_resume_cli(data_dir):
     d = data_dir
-    run("train", "shapes-cswm", "--train-data", "data/train.h5", "--epochs", "1", "--batch-size", "200",
-        "--run-name", "resumable", cwd=d)
+    run("train", "shapes-cswm", "--train-data", "data/train.h5", "--eval-data", "", "--epochs", "1",
+        "--batch-size", "200", "--run-name", "resumable", cwd=d)
+    cfg_path = d / "runs/resumable/config.json"   # as if the run had been stopped after 1 of 2 epochs
+    cfg_path.write_text(cfg_path.read_text().replace('"epochs": 1,', '"epochs": 2,'))
     p = run("train", "--resume", "runs/resumable", cwd=d)
     assert "run folder: runs/resumable" in p.stdout
+    epochs = [json.loads(l)["epoch"] for l in (d / "runs/resumable/metrics.jsonl").read_text().splitlines()]
+    assert epochs == [0, 1]
 
 
 @pytest.mark.parametrize("args,msg", [

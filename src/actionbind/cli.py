@@ -7,6 +7,8 @@
     actionbind eval RUN [--data PATH ...]   Hits@k / MRR at 1, 5, 10 steps and slot correlation; for a
                                             pick-and-place run: position probe, action ranking, attention
     actionbind bench [--field v]            throughput, FLOP/s, speed-ups over the reference paths
+    actionbind sweep PRESET... --seeds 0-4  every preset at every seed, resumable (local or Ray), records in
+                                            results/
     actionbind demo                         the quick Shapes reproduction (collect, train, eval, table)
 
 Every preset field can be overridden (``actionbind train shapes-hard --help`` lists them).
@@ -47,31 +49,12 @@ def cmd_presets(args: list[str]) -> int:
 
 def cmd_collect(args: list[str]) -> int:
     from actionbind import presets
-    from actionbind.config import AtariCollectConfig, PickPlaceCollectConfig
+    from actionbind.data import collect
 
     name, rest = _split_preset("collect", args, presets.COLLECT)
     default = presets.get(presets.COLLECT, name, "collect")
     cfg = _tyro(type(default), default, rest, f"actionbind collect {name}", presets.COLLECT[name][0])
-    if isinstance(cfg, AtariCollectConfig):
-        from actionbind.data.atari import collect_atari
-        from actionbind.envs.atari import warmstart_policy
-
-        stats = collect_atari(cfg.game, cfg.out_dir, train=cfg.train, valid=cfg.valid, test=cfg.test,
-                              seeds=tuple(cfg.seeds), eps=cfg.eps, policy=warmstart_policy(cfg.game, cfg.policy),
-                              workers=cfg.workers)
-    elif isinstance(cfg, PickPlaceCollectConfig):
-        from actionbind.data.pickplace import collect_pickplace_demos, collect_pickplace_train
-
-        if cfg.kind == "train":
-            stats = collect_pickplace_train(cfg.out, cfg.transitions, cfg.seed, workers=cfg.workers)
-        else:
-            stats = collect_pickplace_demos(cfg.task, cfg.out, cfg.episodes, cfg.seed, workers=cfg.workers)
-    else:
-        from actionbind.data.collect import collect_gridworld
-
-        stats = collect_gridworld(cfg.env_id, cfg.out, cfg.episodes, cfg.seed, legacy=cfg.legacy,
-                                  renderer=cfg.renderer, workers=cfg.workers)
-    print(json.dumps(stats, indent=2, default=str))
+    print(json.dumps(collect(cfg), indent=2, default=str))
     return 0
 
 
@@ -99,20 +82,21 @@ def cmd_train(args: list[str]) -> int:
         name, rest = _split_preset("train", args, presets.TRAIN)
         default = presets.get(presets.TRAIN, name, "train")
         cfg = _tyro(TrainConfig, default, rest, f"actionbind train {name}", presets.TRAIN[name][0])
+        if not Path(cfg.train_data).exists():
+            raise ActionbindError(f"dataset not found: {cfg.train_data}")
+        if cfg.eval_data and not Path(cfg.eval_data).exists():
+            raise ActionbindError(f"eval dataset not found: {cfg.eval_data} (collect it, or pass --eval-data \"\" "
+                                  "to train without the end-of-training evaluation)")
         run_dir = train(cfg, preset=name)
     print(f"run folder: {run_dir}")
+    from actionbind.evaluate import evaluate_run
     from actionbind.runs import load_config
 
     cfg, preset = load_config(run_dir)
-    if cfg.eval_data and Path(cfg.eval_data).exists() and cfg.model_kind == "fwm":
-        from actionbind.evaluate_fwm import evaluate_fwm
-
-        result = evaluate_fwm(run_dir, (cfg.eval_data,), device=cfg.device)
+    result = evaluate_run(run_dir)
+    if result is not None and cfg.model_kind == "fwm":
         print(format_fwm(Path(run_dir).name, result, preset))
-    elif cfg.eval_data and Path(cfg.eval_data).exists():
-        from actionbind.evaluate import evaluate
-
-        result = evaluate(run_dir, cfg.eval_data, dedup=cfg.eval_dedup, device=cfg.device)
+    elif result is not None:
         _print_eval(Path(run_dir).name, result, preset)
     return 0
 
@@ -195,6 +179,21 @@ def cmd_bench(args: list[str]) -> int:
     return 0
 
 
+def cmd_sweep(args: list[str]) -> int:
+    import tyro
+
+    from actionbind.sweep import SweepConfig, run_sweep
+
+    names = []
+    while args and not args[0].startswith("-"):
+        names.append(args.pop(0))
+    cfg, overrides = tyro.cli(SweepConfig, args=args, return_unknown_args=True, prog="actionbind sweep PRESET...",
+                              description="Train every PRESET at every seed (other flags: `train` overrides "
+                                          "applied to every job).")
+    states = run_sweep(names, cfg, overrides)
+    return 1 if "failed" in states.values() else 0
+
+
 def cmd_demo(args: list[str]) -> int:
     from actionbind.demo import DemoConfig, run_demo
 
@@ -208,7 +207,7 @@ def _terminate(signum, frame):
 
 
 VERBS = {"presets": cmd_presets, "collect": cmd_collect, "train": cmd_train, "eval": cmd_eval,
-         "bench": cmd_bench, "demo": cmd_demo}
+         "bench": cmd_bench, "sweep": cmd_sweep, "demo": cmd_demo}
 
 
 def main(argv: list[str] | None = None) -> int:

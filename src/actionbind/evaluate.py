@@ -19,6 +19,7 @@ import torch
 from actionbind.data.datasets import PathSet
 from actionbind.data.hdf5 import load_episodes
 from actionbind.errors import ActionbindError
+from actionbind.metrics.binding import assign_slots, binding_accuracy, slot_object_fit
 from actionbind.metrics.correlation import slot_correlation
 from actionbind.metrics.ranking import duplicate_pairs, positive_ranks, ranking_metrics
 from actionbind.models.world_model import WorldModel
@@ -77,6 +78,8 @@ def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] =
     if dedup != "none" and paths.state_ids is None:
         raise ActionbindError(f"{data}: dedup={dedup!r} needs state ids, which this dataset does not store")
     ids_all = paths.state_ids
+    positions = ep.extras.get("positions")                             # grid worlds: [E, T+1, J, 2]
+    raw_actions = ep.actions                                           # [E, T]
     del ep
 
     z_all = encode_all(model, paths, batch, dev, prec)                # [E, T+1, K, D]
@@ -94,6 +97,8 @@ def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] =
         results["horizons"][str(h)] = res
     if correlation:
         results["slot_correlation"] = slot_correlation(z_all.reshape(-1, *z_all.shape[2:]).numpy())
+    if positions is not None and positions.shape[2] <= model.cfg.num_slots:
+        results.update(slot_binding(model, z_all, paths.actions, positions, raw_actions, batch, dev, prec))
     results["seconds"] = time.perf_counter() - t0
     results["encode_seconds"] = t_enc
     if embeddings:
@@ -107,6 +112,43 @@ def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] =
         runs.atomic_write_text(Path(run_dir) / "eval.json", json.dumps(results, indent=2))
         runs.append_jsonl(Path(run_dir) / "metrics.jsonl", {"eval": results})
     return results
+
+
+@torch.no_grad()
+def slot_binding(model: WorldModel, z_all: torch.Tensor, actions: torch.Tensor, positions: np.ndarray,
+                 raw_actions: np.ndarray, batch: int, device, precision: str, sample: int = 256) -> dict:
+    """Which object each slot tracks, and (soft/hard attention) whether the attention picks it.
+
+    ``slot_fit``: per slot, the object it is assigned to (one-to-one, by the R^2 of a linear fit of the
+    object's position from the slot over every eval frame) and that R^2. ``binding``: over every eval
+    transition, the fraction whose attention argmax is the acted-on object's slot (grid worlds: object
+    ``a // 4``), the mean weight on it, and the confusion matrix. ``sample``: embeddings and positions of a
+    fixed random subset of frames, for the report's figures."""
+    E, T1, K, D = z_all.shape
+    z = z_all.reshape(E * T1, K, D).numpy()                            # [M, K, D]
+    pos = positions.reshape(E * T1, *positions.shape[2:])              # [M, J, 2]
+    r2 = slot_object_fit(z, pos)                                       # [K, J]
+    slot_of_object = assign_slots(r2)                                  # [J]
+    J = len(slot_of_object)
+    object_of_slot = [-1] * K
+    for j, k in enumerate(slot_of_object):
+        object_of_slot[int(k)] = j
+    fit = {"object_of_slot": object_of_slot, "slot_of_object": slot_of_object.tolist(),
+           "r2_assigned": [float(r2[k, j]) for j, k in enumerate(slot_of_object)],
+           "r2": np.round(r2, 4).tolist()}
+    pick = np.random.default_rng(0).choice(len(z), size=min(sample, len(z)), replace=False)
+    out = {"slot_fit": fit, "sample": {"z": np.round(z[pick], 4).tolist(), "positions": pos[pick].tolist()}}
+    if model.attention is not None:
+        alpha = torch.empty(E, T1 - 1, K)
+        for s in range(0, E, batch):
+            for t in range(T1 - 1):
+                with autocast(device, precision):
+                    w = model.attention_weights(z_all[s:s + batch, t].to(device), actions[s:s + batch, t].to(device))
+                alpha[s:s + batch, t] = w.float().cpu()                # [b, K]
+        acted = (raw_actions // 4).reshape(-1)                         # [E*T] grid worlds: object a // 4
+        if acted.max() < J:
+            out["binding"] = binding_accuracy(alpha.reshape(-1, K).numpy(), acted, slot_of_object)
+    return out
 
 
 def _save_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
@@ -135,3 +177,19 @@ def format_table(rows: dict[str, dict], horizons: Sequence[int] = (1, 5, 10)) ->
     widths = [max(len(row[i]) for row in lines) for i in range(len(head))]
     fmt = lambda row: "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(row, widths)))
     return "\n".join([fmt(lines[0]), "  ".join("-" * w for w in widths)] + [fmt(r) for r in lines[1:]])
+
+
+def evaluate_run(run_dir: str | Path) -> dict | None:
+    """The end-of-training evaluation of a run folder on its config's ``eval_data`` (grid worlds and Atari:
+    :func:`evaluate` with the config's dedup; pick and place: the factored evaluation), or None when the
+    config names no eval data."""
+    cfg, _ = runs.load_config(run_dir)
+    if not cfg.eval_data:
+        return None
+    if not Path(cfg.eval_data).exists():
+        raise ActionbindError(f"eval data {cfg.eval_data} of run {run_dir} not found")
+    if cfg.model_kind == "fwm":
+        from actionbind.evaluate_fwm import evaluate_fwm
+
+        return evaluate_fwm(run_dir, (cfg.eval_data,), device=cfg.device)
+    return evaluate(run_dir, cfg.eval_data, dedup=cfg.eval_dedup, device=cfg.device)

@@ -150,3 +150,25 @@ def load_model(run_dir: str | os.PathLike, weights: str = "model.safetensors", d
         raise ActionbindError(f"{path} does not fit the model in config.json "
                               f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
     return model.to(device).eval(), cfg
+
+
+def epochs_done(run_dir: str | os.PathLike) -> int:
+    """Number of finished epochs of a run folder (0 when no epoch has finished)."""
+    path = Path(run_dir) / "trainer_state.pt"
+    if not path.exists():
+        return 0
+    return int(torch.load(path, map_location="cpu", weights_only=False)["epoch"]) + 1
+
+
+def read_jsonl(path: str | os.PathLike) -> list[dict[str, Any]]:
+    """The records of a JSON-lines file (a torn last line, from a killed writer, is skipped)."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out

@@ -62,11 +62,12 @@ def seed_everything(seed: int) -> None:
 
 
 def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, progress: bool = True,
-          stop_after_epoch: int | None = None) -> Path:
+          stop_after_epoch: int | None = None, deadline: float | None = None) -> Path:
     """Train a world model; returns the run folder. ``resume`` continues the run in that folder.
 
-    ``stop_after_epoch`` ends this call after that many epochs have finished in total (the run stays
-    resumable), for time-boxed sessions.
+    Time boxes, both leaving the run resumable: ``stop_after_epoch`` ends this call after that many epochs
+    have finished in total; ``deadline`` (a ``time.time()`` value) ends it after the first epoch whose
+    successor, taking as long as it did, would end past the deadline.
     """
     # -- run folder and config -----------------------------------------------------------------------
     if resume is not None:
@@ -187,6 +188,8 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
         tb.add_scalar("epoch/seconds", seconds, epoch)
         tb.flush()
         if stop_after_epoch is not None and epoch + 1 >= stop_after_epoch:
+            break
+        if deadline is not None and time.time() + seconds > deadline:
             break
     bar.close()
     tb.close()

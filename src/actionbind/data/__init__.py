@@ -1,0 +1,43 @@
+"""Datasets: collection loops, the HDF5 format, in-memory transitions and evaluation paths.
+
+:func:`collect` runs the collection a collect config describes (grid worlds, Atari, pick and place), and
+:func:`outputs` names the files it writes; the heavy simulators are imported only when used.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+
+def outputs(cfg: Any) -> list[Path]:
+    """The files a collect config (:mod:`actionbind.config`) writes."""
+    from actionbind.config import AtariCollectConfig
+
+    if isinstance(cfg, AtariCollectConfig):
+        sizes = {"train": cfg.train, "valid": cfg.valid, "test": cfg.test}
+        return [Path(cfg.out_dir) / f"{cfg.game}-{split}.h5" for split, n in sizes.items() if n > 0]
+    return [Path(cfg.out)]
+
+
+def collect(cfg: Any) -> dict:
+    """Run the collection ``cfg`` describes; returns its statistics."""
+    from actionbind.config import AtariCollectConfig, PickPlaceCollectConfig
+
+    if isinstance(cfg, AtariCollectConfig):
+        from actionbind.data.atari import collect_atari
+        from actionbind.envs.atari import warmstart_policy
+
+        return collect_atari(cfg.game, cfg.out_dir, train=cfg.train, valid=cfg.valid, test=cfg.test,
+                             seeds=tuple(cfg.seeds), eps=cfg.eps, policy=warmstart_policy(cfg.game, cfg.policy),
+                             workers=cfg.workers)
+    if isinstance(cfg, PickPlaceCollectConfig):
+        from actionbind.data.pickplace import collect_pickplace_demos, collect_pickplace_train
+
+        if cfg.kind == "train":
+            return collect_pickplace_train(cfg.out, cfg.transitions, cfg.seed, workers=cfg.workers)
+        return collect_pickplace_demos(cfg.task, cfg.out, cfg.episodes, cfg.seed, workers=cfg.workers)
+    from actionbind.data.collect import collect_gridworld
+
+    return collect_gridworld(cfg.env_id, cfg.out, cfg.episodes, cfg.seed, legacy=cfg.legacy,
+                             renderer=cfg.renderer, workers=cfg.workers)

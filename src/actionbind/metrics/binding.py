@@ -1,0 +1,86 @@
+"""Binding accuracy: does the action attention pick the slot of the object the action acts on?
+
+Neither the paper nor C-SWM reports this; it makes the claim of action attention checkable directly. Three
+steps, each a pure function on arrays:
+
+1. :func:`slot_object_fit`: how well each slot's embedding explains each object's ground-truth position, as
+   the R^2 of a linear least-squares fit (with intercept) from the slot's D dims to the object's 2-D position.
+2. :func:`assign_slots`: a one-to-one slot -> object assignment that maximises the summed R^2 (exhaustive over
+   assignments, so exact for the few slots of these models).
+3. :func:`binding_accuracy`: over transitions, the fraction whose attention argmax (first index on ties, as
+   the hard model's inference) is the slot assigned to the acted-on object, and the mean weight on that slot.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+MAX_EXHAUSTIVE = 9
+"""Largest number of slots the exhaustive assignment search accepts (9! = 362880 assignments)."""
+
+
+def slot_object_fit(z: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """R^2 of a linear fit of object j's position from slot k's embedding: z [M, K, D], positions [M, J, P] ->
+    [K, J] in float64 (1: the slot is an affine function of the position; <= 0: no better than the mean).
+    An object that never moves (zero position variance) gets NaN."""
+    z = np.asarray(z, dtype=np.float64)
+    pos = np.asarray(positions, dtype=np.float64)
+    if z.ndim != 3 or pos.ndim != 3 or len(z) != len(pos):
+        raise ValueError(f"expected z [M, K, D] and positions [M, J, P] with one M, got {z.shape} and {pos.shape}")
+    M, K, _ = z.shape
+    J = pos.shape[1]
+    y = pos - pos.mean(0, keepdims=True)                        # [M, J, P]
+    ss_tot = (y ** 2).sum((0, 2))                               # [J]
+    r2 = np.empty((K, J))
+    for k in range(K):
+        x = np.concatenate([z[:, k], np.ones((M, 1))], 1)       # [M, D+1]
+        coef, *_ = np.linalg.lstsq(x, y.reshape(M, -1), rcond=None)  # [D+1, J*P]
+        resid = y.reshape(M, -1) - x @ coef                     # [M, J*P]
+        ss_res = (resid.reshape(M, J, -1) ** 2).sum((0, 2))     # [J]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            r2[k] = np.where(ss_tot > 0, 1.0 - ss_res / np.where(ss_tot > 0, ss_tot, 1.0), np.nan)
+    return r2
+
+
+def assign_slots(r2: np.ndarray) -> np.ndarray:
+    """One-to-one assignment of objects to slots maximising the summed R^2: r2 [K, J] (K >= J) -> int [J], the
+    slot of each object. NaN counts as 0; among equal sums the lexicographically first assignment wins."""
+    r2 = np.nan_to_num(np.asarray(r2, dtype=np.float64), nan=0.0)
+    K, J = r2.shape
+    if J > K:
+        raise ValueError(f"{J} objects cannot be assigned one-to-one to {K} slots")
+    if K > MAX_EXHAUSTIVE:
+        raise ValueError(f"exhaustive assignment supports at most {MAX_EXHAUSTIVE} slots, got {K}")
+    best, best_sum = None, -np.inf
+    cols = np.arange(J)
+    for slots in itertools.permutations(range(K), J):
+        s = r2[list(slots), cols].sum()
+        if s > best_sum + 1e-12:
+            best, best_sum = slots, s
+    return np.asarray(best, dtype=np.int64)
+
+
+def binding_accuracy(alpha: np.ndarray, acted_object: np.ndarray, slot_of_object: np.ndarray) -> dict:
+    """alpha [N, K] attention weights, acted_object int [N], slot_of_object int [J] -> accuracy (fraction of
+    transitions whose argmax slot is the acted-on object's slot), mean_weight (mean alpha on that slot) and
+    confusion [J, K] (counts of argmax slot per acted-on object)."""
+    alpha = np.asarray(alpha, dtype=np.float64)
+    obj = np.asarray(acted_object, dtype=np.int64)
+    slot_of_object = np.asarray(slot_of_object, dtype=np.int64)
+    if alpha.ndim != 2 or obj.shape != (len(alpha),):
+        raise ValueError(f"expected alpha [N, K] and acted_object [N], got {alpha.shape} and {obj.shape}")
+    N, K = alpha.shape
+    J = len(slot_of_object)
+    if N == 0:
+        raise ValueError("binding accuracy needs at least one transition")
+    if obj.min() < 0 or obj.max() >= J:
+        raise ValueError(f"acted_object must lie in 0..{J - 1}")
+    target = slot_of_object[obj]                                 # [N]
+    chosen = alpha.argmax(1)                                     # [N]; first index on ties
+    confusion = np.zeros((J, K), dtype=np.int64)
+    np.add.at(confusion, (obj, chosen), 1)
+    return {"accuracy": float((chosen == target).mean()),
+            "mean_weight": float(alpha[np.arange(N), target].mean()),
+            "confusion": confusion.tolist()}

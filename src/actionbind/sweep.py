@@ -1,0 +1,361 @@
+"""``actionbind sweep``: many seeds of many presets, resumable, on one machine or a Ray cluster.
+
+A sweep folder holds everything needed to continue it::
+
+    sweeps/<name>/
+        manifest.json        the jobs (preset x seed, with the train overrides) and each job's resolved config
+        sweep.jsonl          one line per job event (start, done, stopped, failed) with times
+        runs/<preset>__seed<k>/   one run folder per job (see :mod:`actionbind.runs`)
+        jobs/<job>.json      the last outcome of each job (local backend)
+
+Rerunning the same command skips jobs whose record is in the results store (:mod:`actionbind.results`),
+evaluates jobs whose training finished, resumes interrupted ones (``train --resume``) and starts the rest,
+so a sweep survives kill -9, a stopped machine, and a move to a new machine that has the sweep folder. A time
+box (``--max-hours``) stops training between epochs and leaves every job resumable.
+
+Backends: ``local`` runs up to ``--jobs`` worker processes with the cores split between them (a job at a time
+on a 2-core machine); ``ray`` submits each job as a Ray task with its CPU/GPU request, on a local Ray instance
+or a cluster (``--address``), with run folders on a path every node sees. Records are written by the driver.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass, replace
+from multiprocessing.connection import wait
+from pathlib import Path
+from typing import Any, Literal
+
+from tqdm import tqdm
+
+from actionbind import presets, results, runs
+from actionbind.config import TrainConfig, to_dict
+from actionbind.errors import ActionbindError
+
+MANIFEST_FORMAT = "actionbind-sweep"
+RESERVED = ("--seed", "--out-dir", "--run-name", "--threads")
+"""Train flags the sweep sets itself."""
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    seeds: str = "0"
+    """Seeds as a list and/or ranges, e.g. 0-19 or 0,3,5-7."""
+    out: str = ""
+    """Sweep folder (default: sweeps/<presets joined by _>[+tag])."""
+    results: str = "results"
+    """Results store that finished jobs write their records to (results/<row>/seed<k>.json)."""
+    tag: str = ""
+    """Row tag for jobs with train overrides (default: custom-<hash of the overrides>); rows without
+    overrides are the presets themselves."""
+    backend: Literal["local", "ray"] = "local"
+    """local: worker processes on this machine; ray: one Ray task per job."""
+    jobs: int = 1
+    """Local backend: jobs at a time; the cores are split between them (at most one job per core)."""
+    max_hours: float = 0.0
+    """Time box in hours (0: none): no job starts after it, and training stops between epochs before it."""
+    collect: bool = False
+    """Collect missing datasets that a collect preset writes, once, before the jobs (else stop and say how)."""
+    address: str = ""
+    """Ray: address of an existing cluster (e.g. 10.0.0.1:6379 or auto); empty starts a local instance."""
+    cpus_per_job: int = 2
+    """Ray: CPUs each task requests (and torch threads it uses)."""
+    gpus_per_job: float = 0.0
+    """Ray: GPUs each task requests (training runs on CUDA when it gets one)."""
+    dry_run: bool = False
+    """List the jobs and their status, then stop."""
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'0-4,7' -> [0, 1, 2, 3, 4, 7] (order kept, duplicates dropped)."""
+    seeds: list[int] = []
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        try:
+            lo, _, hi = part.partition("-")
+            lo_i, hi_i = int(lo), int(hi or lo)
+            if hi_i < lo_i or lo_i < 0:
+                raise ValueError
+            seeds += range(lo_i, hi_i + 1)
+        except ValueError:
+            raise ActionbindError(f"--seeds: cannot read {part!r} (expected e.g. 0-19 or 0,3,5-7)") from None
+    if not seeds:
+        raise ActionbindError(f"--seeds must name non-negative seeds, got {text!r}")
+    return list(dict.fromkeys(seeds))
+
+
+def _resolve(preset: str, overrides: list[str]) -> TrainConfig:
+    import tyro
+
+    default = presets.get(presets.TRAIN, preset, "train")
+    if not overrides:
+        return default
+    try:
+        return tyro.cli(TrainConfig, default=default, args=overrides, prog=f"actionbind sweep {preset}",
+                        console_outputs=False)
+    except SystemExit:
+        raise ActionbindError(f"train overrides {' '.join(overrides)!r} do not parse for preset {preset} "
+                              f"(see `actionbind train {preset} --help`)") from None
+
+
+def plan(preset_names: list[str], cfg: SweepConfig, overrides: list[str], sweep_dir: Path) -> list[dict[str, Any]]:
+    """The jobs of a sweep, seed-major (every preset's seed 0 first), each with its resolved config."""
+    for flag in overrides:
+        if flag.split("=", 1)[0] in RESERVED:
+            raise ActionbindError(f"{flag.split('=', 1)[0]} is set by the sweep itself (use --seeds, --out)")
+    tag = cfg.tag or (f"custom-{hashlib.sha1(' '.join(overrides).encode()).hexdigest()[:8]}" if overrides else "")
+    jobs = []
+    base = {p: _resolve(p, overrides) for p in dict.fromkeys(preset_names)}
+    for seed in parse_seeds(cfg.seeds):
+        for p, train_cfg in base.items():
+            name = f"{p}__seed{seed}"
+            job_cfg = replace(train_cfg, seed=seed, out_dir=str(sweep_dir / "runs"), run_name=name, threads=0)
+            jobs.append({"name": name, "preset": p, "seed": seed, "row": results.row_name(p, tag), "tag": tag,
+                         "overrides": overrides, "config": to_dict(job_cfg)})
+    return jobs
+
+
+def _first_difference(a: Any, b: Any, path: str = "") -> str:
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in sorted(set(a) | set(b)):
+            if a.get(k) != b.get(k):
+                return _first_difference(a.get(k), b.get(k), f"{path}.{k}" if path else k)
+    return f"{path}: {a!r} -> {b!r}"
+
+
+def open_sweep(sweep_dir: Path, jobs: list[dict[str, Any]], store: str) -> list[dict[str, Any]]:
+    """Create the manifest, or check the planned jobs against an existing one and add new jobs to it."""
+    path = sweep_dir / "manifest.json"
+    manifest = {"format": MANIFEST_FORMAT, "format_version": 1, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                "results": store, "jobs": []}
+    if path.exists():
+        try:
+            manifest = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise ActionbindError(f"{path} is not valid JSON ({e})") from None
+        if manifest.get("format") != MANIFEST_FORMAT:
+            raise ActionbindError(f"{path} is not an actionbind sweep manifest")
+    known = {j["name"]: j for j in manifest["jobs"]}
+    for job in jobs:
+        old = known.get(job["name"])
+        if old is not None and old["config"] != job["config"]:
+            raise ActionbindError(f"sweep {sweep_dir} already has job {job['name']} with other settings "
+                                  f"({_first_difference(old['config'], job['config'])}); use another --out")
+        if old is None:
+            manifest["jobs"].append(job)
+    runs.atomic_write_text(path, json.dumps(manifest, indent=1))
+    return jobs
+
+
+def status(job: dict[str, Any], store: str) -> str:
+    """done (a record exists), trained (needs its evaluation), partial (resumable), or new."""
+    rec_path = results.record_path(store, job["row"], job["seed"])
+    if rec_path.exists():
+        rec = results.read_record(rec_path)
+        if rec["config"] != job["config"]:
+            raise ActionbindError(f"{rec_path} was recorded with other settings "
+                                  f"({_first_difference(rec['config'], job['config'])}); move it or use --tag")
+        return "done"
+    run_dir = Path(job["config"]["out_dir"]) / job["name"]
+    done = runs.epochs_done(run_dir)
+    if done >= job["config"]["epochs"]:
+        return "trained"
+    return "partial" if done else "new"
+
+
+def missing_data(jobs: list[dict[str, Any]]) -> dict[str, str | None]:
+    """Dataset paths the jobs need that do not exist -> the collect preset that writes each (or None)."""
+    from actionbind.data import outputs
+
+    writers = {str(p): name for name, (_, c) in presets.COLLECT.items() for p in outputs(c)}
+    need = {job["config"][k] for job in jobs for k in ("train_data", "eval_data") if job["config"][k]}
+    return {p: writers.get(str(Path(p))) for p in sorted(need) if not Path(p).exists()}
+
+
+def run_job(spec: dict[str, Any]) -> dict[str, Any]:
+    """Train (or resume) one job and evaluate it when its training is complete; returns its outcome."""
+    import torch
+
+    from actionbind.config import train_config_from_dict
+    from actionbind.evaluate import evaluate_run
+    from actionbind.train import train
+
+    os.chdir(spec["cwd"])
+    torch.set_num_threads(spec["threads"])
+    job = spec["job"]
+    cfg = train_config_from_dict(job["config"])
+    run_dir = Path(cfg.out_dir) / cfg.run_name
+    deadline = spec.get("deadline")
+    if deadline and time.time() >= deadline:
+        return {"status": "stopped", "epochs_done": runs.epochs_done(run_dir)}
+    t0 = time.time()
+    if runs.epochs_done(run_dir) < cfg.epochs:
+        if (run_dir / "trainer_state.pt").exists():
+            train(None, resume=run_dir, progress=spec["progress"], deadline=deadline)  # type: ignore[arg-type]
+        else:
+            train(cfg, preset=job["preset"], progress=spec["progress"], deadline=deadline)
+    done = runs.epochs_done(run_dir)
+    if done < cfg.epochs:
+        return {"status": "stopped", "epochs_done": done, "seconds": time.time() - t0}
+    evaluation = evaluate_run(run_dir) or {}
+    record = results.build_record(run_dir, evaluation, row=job["row"], preset=job["preset"], seed=job["seed"],
+                                  tag=job["tag"], overrides=job["overrides"])
+    return {"status": "done", "record": record, "seconds": time.time() - t0}
+
+
+def _job_process(spec: dict[str, Any], out_path: str) -> None:
+    """Entry point of a local worker process: run the job, leave its outcome in ``out_path``."""
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    if sys.platform.startswith("linux"):  # end with the sweep process, even when it is killed with -9
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+    try:
+        outcome = run_job(spec)
+    except KeyboardInterrupt:
+        outcome = {"status": "stopped", "error": "interrupted"}
+    except Exception as e:  # noqa: BLE001 -- reported by the driver, the other jobs go on
+        outcome = {"status": "failed", "error": f"{type(e).__name__}: {e}"}
+    runs.atomic_write_text(out_path, json.dumps(outcome))
+
+
+def _log(sweep_dir: Path, **event: Any) -> None:
+    runs.append_jsonl(sweep_dir / "sweep.jsonl", {"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **event})
+
+
+def _finish(job: dict[str, Any], outcome: dict[str, Any], sweep_dir: Path, store: str, bar: tqdm) -> str:
+    state = outcome.get("status", "failed")
+    extra = {k: v for k, v in outcome.items() if k in ("error", "epochs_done", "seconds")}
+    if state == "done":
+        path = results.write_record(store, outcome["record"])
+        extra["record"] = str(path)
+        bar.update(1)
+    _log(sweep_dir, job=job["name"], event=state, **extra)
+    if state == "failed":
+        tqdm.write(f"sweep: job {job['name']} failed: {outcome.get('error')}")
+    return state
+
+
+def _run_local(todo: list[dict[str, Any]], cfg: SweepConfig, sweep_dir: Path, deadline: float | None,
+               bar: tqdm) -> dict[str, str]:
+    cores = os.cpu_count() or 1
+    if cfg.jobs < 1 or cfg.jobs > cores:
+        raise ActionbindError(f"--jobs must be 1..{cores} (one job per core at most on this machine), got {cfg.jobs}")
+    threads = max(1, cores // cfg.jobs)
+    ctx = mp.get_context("spawn")
+    (sweep_dir / "jobs").mkdir(parents=True, exist_ok=True)
+    pending, running, states = list(todo), {}, {}
+    try:
+        while pending or running:
+            while pending and len(running) < cfg.jobs and not (deadline and time.time() >= deadline):
+                job = pending.pop(0)
+                out_path = sweep_dir / "jobs" / f"{job['name']}.json"
+                out_path.unlink(missing_ok=True)
+                spec = {"job": job, "cwd": os.getcwd(), "threads": threads, "deadline": deadline,
+                        "progress": cfg.jobs == 1}
+                proc = ctx.Process(target=_job_process, args=(spec, str(out_path)), name=job["name"])
+                proc.start()
+                running[proc.sentinel] = (proc, job, out_path)
+                _log(sweep_dir, job=job["name"], event="start", threads=threads)
+            if not running:
+                break
+            for sentinel in wait(list(running)):
+                proc, job, out_path = running.pop(sentinel)
+                proc.join()
+                outcome = (json.loads(out_path.read_text()) if out_path.exists()
+                           else {"status": "failed", "error": f"worker exited with code {proc.exitcode}"})
+                states[job["name"]] = _finish(job, outcome, sweep_dir, cfg.results, bar)
+    except KeyboardInterrupt:
+        for proc, job, _ in running.values():
+            proc.terminate()
+        for proc, job, _ in running.values():
+            proc.join()
+            _log(sweep_dir, job=job["name"], event="stopped", error="interrupted")
+        raise
+    return states
+
+
+def _run_ray(todo: list[dict[str, Any]], cfg: SweepConfig, sweep_dir: Path, deadline: float | None,
+             bar: tqdm) -> dict[str, str]:
+    try:
+        import ray
+    except ImportError:
+        raise ActionbindError("the ray backend needs Ray: pip install -e \".[ray]\"") from None
+    if not ray.is_initialized():
+        ray.init(address=cfg.address or None, log_to_driver=False)
+    task = ray.remote(num_cpus=cfg.cpus_per_job, num_gpus=cfg.gpus_per_job, max_retries=0)(run_job)
+    futures = {}
+    for job in todo:
+        spec = {"job": job, "cwd": os.getcwd(), "threads": cfg.cpus_per_job, "deadline": deadline,
+                "progress": False}
+        futures[task.remote(spec)] = job
+        _log(sweep_dir, job=job["name"], event="start", backend="ray", cpus=cfg.cpus_per_job, gpus=cfg.gpus_per_job)
+    states = {}
+    try:
+        while futures:
+            ready, _ = ray.wait(list(futures), num_returns=1)
+            job = futures.pop(ready[0])
+            try:
+                outcome = ray.get(ready[0])
+            except Exception as e:  # noqa: BLE001 -- a task's error, reported like a local one
+                outcome = {"status": "failed", "error": f"{type(e).__name__}: {str(e).splitlines()[0]}"}
+            states[job["name"]] = _finish(job, outcome, sweep_dir, cfg.results, bar)
+    except KeyboardInterrupt:
+        for f in futures:
+            ray.cancel(f, force=True)
+        raise
+    return states
+
+
+def run_sweep(preset_names: list[str], cfg: SweepConfig, overrides: list[str]) -> dict[str, str]:
+    """Run (or continue) a sweep; returns each job's state (done, stopped, failed)."""
+    if not preset_names:
+        raise ActionbindError(f"`actionbind sweep` needs training presets first; known: {', '.join(presets.TRAIN)}")
+    for p in preset_names:
+        presets.get(presets.TRAIN, p, "train")
+    if cfg.max_hours < 0:
+        raise ActionbindError(f"--max-hours must be >= 0, got {cfg.max_hours}")
+    deadline = time.time() + cfg.max_hours * 3600 if cfg.max_hours else None
+    default_name = "_".join(dict.fromkeys(preset_names)) + (f"+{cfg.tag}" if cfg.tag else "")
+    sweep_dir = Path(cfg.out or Path("sweeps") / default_name)
+    jobs = plan(preset_names, cfg, overrides, sweep_dir)
+    states = {j["name"]: status(j, cfg.results) for j in jobs}
+    print(f"sweep {sweep_dir}: {len(jobs)} jobs (" + ", ".join(
+        f"{n} {s}" for s in ("done", "trained", "partial", "new")
+        if (n := sum(v == s for v in states.values()))) + f"); records in {cfg.results}/")
+    if cfg.dry_run:
+        for j in jobs:
+            print(f"  {j['name']:32s} {states[j['name']]:8s} -> {results.record_path(cfg.results, j['row'], j['seed'])}")
+        return states
+    todo = [j for j in jobs if states[j["name"]] != "done"]
+    missing = missing_data(todo)
+    if missing and not cfg.collect:
+        how = "; ".join(f"{p}: `actionbind collect {w}`" if w else f"{p}: no collect preset writes it"
+                        for p, w in missing.items())
+        raise ActionbindError(f"missing datasets ({how}), or rerun with --collect")
+    if missing:
+        unknown = [p for p, w in missing.items() if w is None]
+        if unknown:
+            raise ActionbindError(f"missing datasets that no collect preset writes: {', '.join(unknown)}")
+        from actionbind.data import collect
+
+        for name in dict.fromkeys(missing.values()):
+            c = presets.get(presets.COLLECT, name, "collect")
+            print(f"sweep: collecting {name}")
+            collect(replace(c, workers=os.cpu_count() or 1) if hasattr(c, "workers") else c)
+    open_sweep(sweep_dir, jobs, cfg.results)
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc=f"sweep {sweep_dir.name}", unit="job",
+               position=1 if cfg.backend == "local" and cfg.jobs == 1 else 0)
+    runner = _run_local if cfg.backend == "local" else _run_ray
+    states.update(runner(todo, cfg, sweep_dir, deadline, bar))
+    bar.close()
+    left = [n for n, s in states.items() if s != "done"]
+    if left:
+        print(f"sweep: {len(jobs) - len(left)} of {len(jobs)} jobs done; {len(left)} left "
+              f"({', '.join(left[:4])}{' ...' if len(left) > 4 else ''}); rerun the same command to continue")
+    return states
