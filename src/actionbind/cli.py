@@ -9,6 +9,7 @@
     actionbind bench [--field v]            throughput, FLOP/s, speed-ups over the reference paths
     actionbind sweep PRESET... --seeds 0-4  every preset at every seed, resumable (local or Ray), records in
                                             results/
+    actionbind report [RESULTS...]          Table 1 (ours beside the paper), Fig. 1 and figures from records
     actionbind demo                         the quick Shapes reproduction (collect, train, eval, table)
 
 Every preset field can be overridden (``actionbind train shapes-hard --help`` lists them).
@@ -194,6 +195,27 @@ def cmd_sweep(args: list[str]) -> int:
     return 1 if "failed" in states.values() else 0
 
 
+def cmd_report(args: list[str]) -> int:
+    from dataclasses import dataclass
+
+    from actionbind.report import write_report
+
+    @dataclass(frozen=True)
+    class ReportConfig:
+        out: str = "docs/results.md"
+        """Markdown report to write; its figures go to the folder of the same stem (docs/results/)."""
+        readme: str = ""
+        """Also fill this README's results section (between its results markers)."""
+
+    sources = []
+    while args and not args[0].startswith("-"):
+        sources.append(args.pop(0))
+    cfg = _tyro(ReportConfig, ReportConfig(), args, "actionbind report [RESULTS...]",
+                "Table 1, Fig. 1 and figures from result records (default source: results/).")
+    print(f"report: {write_report(sources or ['results'], cfg.out, cfg.readme)}")
+    return 0
+
+
 def cmd_demo(args: list[str]) -> int:
     from actionbind.demo import DemoConfig, run_demo
 
@@ -207,7 +229,8 @@ def _terminate(signum, frame):
 
 
 VERBS = {"presets": cmd_presets, "collect": cmd_collect, "train": cmd_train, "eval": cmd_eval,
-         "bench": cmd_bench, "sweep": cmd_sweep, "demo": cmd_demo}
+         "bench": cmd_bench, "sweep": cmd_sweep, "report": cmd_report,
+         "demo": cmd_demo}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,4 +1,4 @@
-"""Named settings of the paper. Each preset says which table row it targets (``shared/spec``).
+"""Named settings of the paper. Each preset says which table row or figure of the paper it targets.
 
 Training presets are full :class:`TrainConfig` values; any field can be overridden on the command line,
 e.g. ``actionbind train shapes-hard --seed 3 --epochs 50``.
@@ -97,21 +97,28 @@ TRAIN: dict[str, tuple[str, TrainConfig]] = {
        for L in (1, 2, 3, 4)},
 }
 
-# Table 1 of the paper (mean over seeds, %): {preset: {horizon: (H@1, MRR)}, "corr": slot correlation}.
+# Table 1 of the paper: [mean, std] over seeds (20 for the grid worlds, 4 for Atari) of each column of
+# TABLE1_COLUMNS, in % (slot correlation in [0, 1]).
+TABLE1_COLUMNS = (("1", "hits@1"), ("1", "mrr"), ("5", "hits@1"), ("5", "mrr"), ("10", "hits@1"), ("10", "mrr"),
+                  ("corr", "slot_correlation"))
 PAPER_TABLE1 = {
-    "shapes-cswm": {1: (28.7, 42.9), 5: (3.7, 10.9), 10: (1.5, 5.4), "corr": 1.00},
-    "shapes-soft": {1: (30.9, 45.7), 5: (4.3, 12.5), 10: (1.7, 6.3), "corr": 1.00},
-    "shapes-hard": {1: (98.7, 99.1), 5: (95.5, 96.3), 10: (93.4, 94.3), "corr": 0.08},
-    "cubes-cswm": {1: (32.0, 46.3), 5: (4.8, 13.3), 10: (2.0, 7.0), "corr": 1.00},
-    "cubes-soft": {1: (40.8, 54.5), 5: (9.0, 20.0), 10: (4.0, 11.3), "corr": 0.99},
-    "cubes-hard": {1: (97.3, 98.3), 5: (88.8, 91.6), 10: (79.2, 83.3), "corr": 0.21},
-    "pong-cswm": {1: (93.2, 96.3), 5: (36.3, 49.5), 10: (11.2, 19.5), "corr": 0.84},
-    "pong-soft": {1: (93.8, 96.6), 5: (26.1, 38.5), 10: (7.3, 13.0), "corr": 0.87},
-    "pong-hard": {1: (92.9, 96.2), 5: (28.3, 41.9), 10: (9.6, 16.8), "corr": 0.85},
-    "spaceinvaders-cswm": {1: (97.1, 98.5), 5: (86.0, 91.7), 10: (74.9, 83.4), "corr": 0.82},
-    "spaceinvaders-soft": {1: (96.7, 98.3), 5: (86.2, 91.7), 10: (76.2, 84.0), "corr": 0.67},
-    "spaceinvaders-hard": {1: (96.8, 98.3), 5: (84.0, 90.2), 10: (73.9, 82.3), "corr": 0.80},
+    "shapes-cswm": [[28.7, 2.6], [42.9, 2.6], [3.7, 0.8], [10.9, 1.6], [1.5, 0.4], [5.4, 1.0], [1.0, 0.0]],
+    "shapes-soft": [[30.9, 2.9], [45.7, 2.6], [4.3, 0.8], [12.5, 1.5], [1.7, 0.4], [6.3, 1.0], [1.0, 0.0]],
+    "shapes-hard": [[98.7, 5.3], [99.1, 3.6], [95.5, 16.9], [96.3, 14.5], [93.4, 20.5], [94.3, 18.7], [0.08, 0.08]],
+    "cubes-cswm": [[32.0, 3.4], [46.3, 3.1], [4.8, 1.2], [13.3, 2.1], [2.0, 0.5], [7.0, 1.4], [1.0, 0.0]],
+    "cubes-soft": [[40.8, 12.1], [54.5, 10.6], [9.0, 6.3], [20.0, 8.4], [4.0, 2.9], [11.3, 5.1], [0.99, 0.02]],
+    "cubes-hard": [[97.3, 5.9], [98.3, 3.9], [88.8, 18.2], [91.6, 14.3], [79.2, 24.5], [83.3, 20.8], [0.21, 0.18]],
+    "pong-cswm": [[93.2, 1.1], [96.3, 0.6], [36.3, 3.8], [49.5, 3.8], [11.2, 2.4], [19.5, 1.8], [0.84, 0.11]],
+    "pong-soft": [[93.8, 0.8], [96.6, 0.4], [26.1, 6.3], [38.5, 6.5], [7.3, 4.3], [13.0, 5.6], [0.87, 0.1]],
+    "pong-hard": [[92.9, 0.2], [96.2, 0.1], [28.3, 7.1], [41.9, 6.9], [9.6, 3.6], [16.8, 4.7], [0.85, 0.1]],
+    "spaceinvaders-cswm": [[97.1, 0.2], [98.5, 0.1], [86.0, 0.9], [91.7, 0.5], [74.9, 1.7], [83.4, 1.0],
+                           [0.82, 0.13]],
+    "spaceinvaders-soft": [[96.7, 0.6], [98.3, 0.3], [86.2, 0.8], [91.7, 0.5], [76.2, 0.7], [84.0, 0.3],
+                           [0.67, 0.05]],
+    "spaceinvaders-hard": [[96.8, 0.7], [98.3, 0.3], [84.0, 1.3], [90.2, 0.8], [73.9, 2.0], [82.3, 1.2], [0.8, 0.13]],
 }
+TABLE1_SEEDS = {"shapes": 20, "cubes": 20, "pong": 4, "spaceinvaders": 4}
+"""Seeds behind each environment's rows of Table 1."""
 
 
 # Fig. 1 of the paper (zero-shot tasks, 4 seeds, read off the plot): {preset: (RMSE cm, Hits@1 %)}.
@@ -122,12 +129,13 @@ PAPER_FIG1 = {"pickplace-fwm-l1": (4.2, 27.0), "pickplace-fwm-l2": (1.92, 95.5),
 
 def paper_row(preset: str) -> dict | None:
     """Table 1 values of a preset in the shape of an eval result (fractions), or None."""
-    base = preset.removesuffix("-quick")
-    row = PAPER_TABLE1.get(base)
+    row = PAPER_TABLE1.get(preset.removesuffix("-quick"))
     if row is None:
         return None
-    return {"horizons": {str(h): {"hits@1": row[h][0] / 100, "mrr": row[h][1] / 100} for h in (1, 5, 10)},
-            "slot_correlation": row["corr"]}
+    out: dict = {"horizons": {}, "slot_correlation": row[-1][0]}
+    for (h, metric), (mean, _) in zip(TABLE1_COLUMNS[:-1], row):
+        out["horizons"].setdefault(h, {})[metric] = mean / 100
+    return out
 
 
 def get(table: dict, name: str, kind: str):

@@ -1,0 +1,86 @@
+"""Binding accuracy and the slot-object fit against constructed cases with known answers and brute force."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from actionbind.metrics.binding import assign_slots, binding_accuracy, slot_object_fit
+
+
+def test_fit_recovers_a_permuted_affine_encoding(rng):
+    M, J = 400, 4
+    pos = rng.integers(0, 5, size=(M, J, 2)).astype(float)
+    perm = [2, 0, 3, 1]                                   # slot k encodes object perm[k]
+    A = rng.normal(size=(J, 2, 2)) + 2 * np.eye(2)
+    z = np.stack([pos[:, perm[k]] @ A[k] + 3.0 for k in range(J)], 1)   # [M, K, 2], affine in the position
+    r2 = slot_object_fit(z, pos)
+    for k in range(J):
+        assert r2[k, perm[k]] == pytest.approx(1.0, abs=1e-9)
+        assert all(r2[k, j] < 0.2 for j in range(J) if j != perm[k])
+    slot_of_object = assign_slots(r2)
+    assert [int(slot_of_object[perm[k]]) for k in range(J)] == list(range(J))
+
+
+def test_fit_matches_a_brute_force_regression(rng):
+    z = rng.normal(size=(50, 3, 2))
+    pos = rng.normal(size=(50, 2, 2)) + z[:, :2] * 0.5
+    r2 = slot_object_fit(z, pos)
+    for k, j in itertools.product(range(3), range(2)):
+        x = np.c_[z[:, k], np.ones(50)]
+        y = pos[:, j]
+        coef = np.linalg.solve(x.T @ x, x.T @ y)
+        ss_res = ((y - x @ coef) ** 2).sum()
+        ss_tot = ((y - y.mean(0)) ** 2).sum()
+        assert r2[k, j] == pytest.approx(1 - ss_res / ss_tot, rel=1e-9)
+
+
+def test_fit_of_a_static_object_is_nan():
+    z = np.random.default_rng(1).normal(size=(20, 2, 2))
+    pos = np.zeros((20, 1, 2))
+    assert np.isnan(slot_object_fit(z, pos)).all()
+
+
+def test_assignment_is_the_brute_force_optimum(rng):
+    for _ in range(20):
+        K, J = 5, int(rng.integers(1, 6))
+        r2 = rng.uniform(-0.5, 1, size=(K, J))
+        got = assign_slots(r2)
+        best = max(itertools.permutations(range(K), J), key=lambda s: r2[list(s), range(J)].sum())
+        assert r2[got, range(J)].sum() == pytest.approx(r2[list(best), range(J)].sum())
+        assert len(set(got.tolist())) == J
+
+
+def test_assignment_rejects_more_objects_than_slots():
+    with pytest.raises(ValueError, match="one-to-one"):
+        assign_slots(np.ones((2, 3)))
+
+
+def test_binding_accuracy_known_case_with_ties():
+    slot_of_object = np.array([1, 0, 2])                  # object 0 lives in slot 1, ...
+    alpha = np.array([[0.1, 0.8, 0.1],                    # acted object 0 -> argmax slot 1: right
+                      [0.5, 0.5, 0.0],                    # acted object 1 -> tie, first index 0: right
+                      [0.5, 0.5, 0.0],                    # acted object 0 -> tie, first index 0: wrong
+                      [0.2, 0.2, 0.6]])                   # acted object 2 -> slot 2: right
+    acted = np.array([0, 1, 0, 2])
+    res = binding_accuracy(alpha, acted, slot_of_object)
+    assert res["accuracy"] == pytest.approx(0.75)
+    assert res["mean_weight"] == pytest.approx((0.8 + 0.5 + 0.5 + 0.6) / 4)
+    assert res["confusion"] == [[1, 1, 0], [1, 0, 0], [0, 0, 1]]
+
+
+def test_binding_accuracy_matches_a_loop(rng):
+    alpha = rng.dirichlet(np.ones(5), size=300)
+    acted = rng.integers(0, 5, 300)
+    slot_of_object = rng.permutation(5)
+    res = binding_accuracy(alpha, acted, slot_of_object)
+    hits = [int(np.argmax(a) == slot_of_object[o]) for a, o in zip(alpha, acted)]
+    assert res["accuracy"] == pytest.approx(np.mean(hits))
+    assert res["mean_weight"] == pytest.approx(np.mean([a[slot_of_object[o]] for a, o in zip(alpha, acted)]))
+    assert np.asarray(res["confusion"]).sum() == 300
+
+
+@pytest.mark.parametrize("acted", [np.array([3]), np.array([-1])])
+def test_binding_accuracy_rejects_unknown_objects(acted):
+    with pytest.raises(ValueError, match="acted_object"):
+        binding_accuracy(np.ones((1, 3)) / 3, acted, np.array([0, 1, 2]))

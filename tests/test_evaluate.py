@@ -1,0 +1,61 @@
+"""The evaluation driver: ranking at every horizon, slot fit and binding accuracy of a trained run."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from actionbind.config import ModelConfig, TrainConfig
+from actionbind.data.datasets import encode_actions
+from actionbind.data.hdf5 import load_episodes
+from actionbind.evaluate import evaluate, evaluate_run
+from actionbind.metrics.binding import assign_slots, slot_object_fit
+from actionbind.runs import load_model
+from actionbind.train import train
+
+
+@pytest.fixture(scope="module")
+def hard_run(shapes_data, tmp_path_factory):
+    cfg = TrainConfig(train_data=shapes_data[0], eval_data=shapes_data[1], epochs=1, batch_size=200,
+                      precision="fp32", out_dir=str(tmp_path_factory.mktemp("runs")), model=ModelConfig(binding="hard"))
+    return train(cfg, preset="shapes-hard", progress=False)
+
+
+def test_binding_accuracy_matches_the_model_directly(hard_run, shapes_data):
+    res = evaluate(hard_run, shapes_data[1], save=False)
+    ep = load_episodes(shapes_data[1])
+    model, cfg = load_model(hard_run)
+    frames = torch.from_numpy(ep.frames).permute(0, 1, 4, 2, 3)              # [E, T+1, 3, 50, 50] uint8
+    E, T1 = frames.shape[:2]
+    with torch.no_grad():
+        z = model.encode(frames.reshape(E * T1, *frames.shape[2:])).reshape(E, T1, 5, 2)
+        acts = torch.from_numpy(encode_actions(ep, "position"))             # [E, T, 14]
+        alpha = torch.stack([model.attention_weights(z[:, t], acts[:, t]) for t in range(T1 - 1)], 1)
+    slot_of_object = assign_slots(slot_object_fit(z.reshape(-1, 5, 2).numpy(),
+                                                  ep.extras["positions"].reshape(-1, 5, 2)))
+    assert res["slot_fit"]["slot_of_object"] == slot_of_object.tolist()
+    chosen = alpha.argmax(-1).numpy()                                        # [E, T]
+    expect = (chosen == slot_of_object[ep.actions // 4]).mean()
+    assert res["binding"]["accuracy"] == pytest.approx(expect, abs=1e-12)
+    assert np.asarray(res["binding"]["confusion"]).sum() == E * (T1 - 1)
+    assert len(res["sample"]["z"]) == min(256, E * T1)
+
+
+def test_ranking_fields_and_saved_files(hard_run, shapes_data):
+    res = evaluate(hard_run, shapes_data[1], horizons=(1, 2), ks=(1, 3))
+    assert set(res["horizons"]) == {"1", "2"} and {"hits@1", "hits@3", "mrr"} <= set(res["horizons"]["1"])
+    assert 0 <= res["slot_correlation"] <= 1
+    assert (hard_run / "eval.json").exists()
+
+
+def test_copy_binding_has_a_slot_fit_but_no_binding(shapes_data, tmp_path):
+    cfg = TrainConfig(train_data=shapes_data[0], eval_data=shapes_data[1], epochs=1, batch_size=200,
+                      precision="fp32", out_dir=str(tmp_path), model=ModelConfig(binding="copy"))
+    res = evaluate_run(train(cfg, progress=False))
+    assert "slot_fit" in res and "binding" not in res
+
+
+def test_evaluate_run_without_eval_data(shapes_data, tmp_path):
+    cfg = TrainConfig(train_data=shapes_data[0], epochs=1, batch_size=200, precision="fp32", out_dir=str(tmp_path))
+    assert evaluate_run(train(cfg, progress=False)) is None

@@ -1,0 +1,109 @@
+"""`actionbind report`: Table 1 from records, agreement marks, confidence intervals, figures, the README."""
+
+import math
+
+import numpy as np
+import pytest
+
+from actionbind import presets, report, results
+from actionbind.errors import ActionbindError
+
+
+def fake_record(row, seed, h1, corr=0.05, preset=None, binding=None, loss0=1.0):
+    hz = {h: {"hits@1": h1 / 100, "mrr": min(1.0, (h1 + 1) / 100)} for h in ("1", "5", "10")}
+    ev = {"horizons": hz, "slot_correlation": corr, "seconds": 30.0}
+    if binding is not None:
+        ev["binding"] = {"accuracy": binding, "mean_weight": binding, "confusion": [[3, 1], [0, 4]]}
+        ev["slot_fit"] = {"object_of_slot": [1, 0], "slot_of_object": [1, 0], "r2_assigned": [0.9, 1.0],
+                          "r2": [[0.1, 1.0], [0.9, 0.0]]}
+        ev["sample"] = {"z": np.random.default_rng(seed).normal(size=(8, 2, 2)).tolist(),
+                        "positions": np.zeros((8, 2, 2)).tolist()}
+    return {"format": results.FORMAT, "format_version": 1, "row": row, "preset": preset or row, "seed": seed,
+            "tag": "", "overrides": [], "config": {}, "metadata": {"torch_threads": 2, "precision": "fp32"},
+            "epochs": [{"epoch": e, "loss": loss0 / (e + 1), "seconds": 60.0} for e in range(3)], "eval": ev,
+            "run": f"{row}__seed{seed}", "train_seconds": 180.0, "eval_seconds": 30.0}
+
+
+@pytest.mark.parametrize("ours,mean,std,mark", [(98.7, 98.7, 5.3, "1σ"), (93.4, 98.7, 5.3, "1σ"),
+                                                (93.3, 98.7, 5.3, "2σ"), (88.0, 98.7, 5.3, "out"),
+                                                (1.0, 1.0, 0.0, "1σ"), (0.99, 1.0, 0.0, "2σ"),
+                                                (0.98, 1.0, 0.0, "out"), (float("nan"), 1.0, 0.1, "n/a")])
+def test_agreement(ours, mean, std, mark):
+    res = 0.005 if mean == 1.0 else 0.05
+    assert report.agreement(ours, mean, std, res) == mark
+
+
+def test_ci95_against_the_t_table():
+    v = [1.0, 2.0, 3.0, 4.0]
+    m, hw = report.ci95(v)
+    assert m == 2.5 and hw == pytest.approx(3.182 * np.std(v, ddof=1) / 2)
+    assert math.isnan(report.ci95([1.0])[1])
+
+
+def test_table1_cells_and_paper_row(tmp_path):
+    recs = [fake_record("shapes-hard", s, h1) for s, h1 in enumerate([100.0, 96.0, 98.0])]
+    for r in recs:
+        results.write_record(tmp_path / "res", r)
+    loaded = results.load_records([tmp_path / "res"])
+    assert [r["seed"] for r in loaded] == [0, 1, 2]
+    md = report.table1_markdown(report.group(loaded))
+    ours, paper = md.splitlines()[2], md.splitlines()[3]
+    assert ours.startswith("| shapes-hard (ours) | 3 | 98.0 ± 2.0 (1σ)")
+    assert paper.startswith("| shapes-hard (paper) | 20 | 98.7 ± 5.3 | 99.1 ± 3.6")
+    assert "0.05 ± 0.00 (1σ)" in ours          # slot correlation 0.05 vs 0.08 ± 0.08
+
+
+def test_report_writes_tables_figures_and_readme(tmp_path):
+    store = tmp_path / "res"
+    for s in range(2):
+        results.write_record(store, fake_record("shapes-hard", s, 99.0, binding=0.9 + s / 20))
+        results.write_record(store, fake_record("shapes-cswm", s, 28.0, corr=1.0))
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n{report.README_BEGIN}\nold\n{report.README_END}\ntail\n")
+    out = report.write_report([str(store)], str(tmp_path / "docs/results.md"), str(readme))
+    text = out.read_text()
+    assert "## Table 1" in text and "## Binding accuracy" in text and "92.5 ± 3.5" in text
+    for name in ("loss-shapes-hard", "loss-shapes-cswm", "slots-shapes-hard", "attention-shapes-hard"):
+        assert (tmp_path / "docs/results" / f"{name}.png").stat().st_size > 1000
+        assert f"results/{name}.png" in text
+    r = readme.read_text()
+    assert r.startswith("intro\n") and r.endswith("tail\n") and "old" not in r
+    assert "| shapes-cswm (ours) | 2 | 28.0" in r
+
+
+def test_fig1_from_pickplace_records(tmp_path):
+    recs = []
+    for L in (1, 2):
+        for s in range(3):
+            r = fake_record(f"pickplace-soft-l{L}", s, 0.0)
+            r["eval"] = {"zero_shot": {"position": {"rmse": 1.0 + L + s}, "ranking": {"3cm": {"hits@1": 0.5}}}}
+            recs.append(r)
+    pts = report.fig1_points(report.group(recs))
+    assert pts["soft"][2]["rmse"] == [3.0, 4.0, 5.0] and pts["soft"][1]["hits"] == [50.0] * 3
+    md = report.fig1_markdown(pts)
+    assert "| soft | 2 | 3 | 4.00 ± 2.48 | 50.0 ± 0.00 | 1.36 / 96.3 |" in md
+    text = report.build_report(recs, tmp_path / "figs", "figs")
+    assert (tmp_path / "figs/fig1.png").exists() and "## Fig. 1" in text
+
+
+def test_report_errors(tmp_path):
+    with pytest.raises(ActionbindError, match="no such results"):
+        results.load_records([tmp_path / "nowhere"])
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ActionbindError, match="no result records"):
+        report.write_report([str(tmp_path / "empty")], str(tmp_path / "r.md"))
+    bad = tmp_path / "bad" / "seed0.json"
+    bad.parent.mkdir()
+    bad.write_text('{"format": "other"}')
+    with pytest.raises(ActionbindError, match="not an actionbind results record"):
+        results.load_records([bad])
+    results.write_record(tmp_path / "a", fake_record("shapes-hard", 0, 99.0))
+    results.write_record(tmp_path / "b", fake_record("shapes-hard", 0, 98.0))
+    with pytest.raises(ActionbindError, match="two records of shapes-hard seed 0"):
+        results.load_records([tmp_path / "a", tmp_path / "b"])
+
+
+def test_paper_row_keeps_the_means():
+    row = presets.paper_row("shapes-hard-quick")
+    assert row["horizons"]["10"] == {"hits@1": pytest.approx(0.934), "mrr": pytest.approx(0.943)}
+    assert row["slot_correlation"] == 0.08

@@ -1,0 +1,170 @@
+"""`actionbind sweep`: jobs, resume, time box, data checks, the results store, and the Ray backend."""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import replace
+
+import pytest
+from safetensors.torch import load_file
+
+from actionbind import results, sweep
+from actionbind.config import train_config_from_dict
+from actionbind.errors import ActionbindError
+from actionbind.train import train
+
+TINY = ["--epochs", "2", "--batch-size", "200", "--precision", "fp32"]
+
+
+def run(*args, cwd, ok=True):
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    p = subprocess.run([sys.executable, "-m", "actionbind.cli", *args], cwd=cwd, capture_output=True, text=True,
+                       env=env, timeout=900)
+    if ok:
+        assert p.returncode == 0, p.stderr[-3000:]
+    return p
+
+
+@pytest.fixture
+def work(shapes_data, tmp_path):
+    (tmp_path / "data").mkdir()
+    for src, name in zip(shapes_data, ("train.h5", "eval.h5")):
+        os.symlink(src, tmp_path / "data" / name)
+    return tmp_path
+
+
+def data_args():
+    return ["--train-data", "data/train.h5", "--eval-data", "data/eval.h5"]
+
+
+@pytest.mark.parametrize("text,seeds", [("0", [0]), ("0-4", [0, 1, 2, 3, 4]), ("3,0-1,3", [3, 0, 1]),
+                                        (" 2 , 5-6", [2, 5, 6])])
+def test_parse_seeds(text, seeds):
+    assert sweep.parse_seeds(text) == seeds
+
+
+@pytest.mark.parametrize("text", ["", "a", "4-2", "-1", "1-x"])
+def test_parse_seeds_rejects(text):
+    with pytest.raises(ActionbindError, match="seeds"):
+        sweep.parse_seeds(text)
+
+
+def test_plan_applies_overrides_to_every_job(tmp_path):
+    cfg = sweep.SweepConfig(seeds="0-1")
+    jobs = sweep.plan(["shapes-hard", "shapes-cswm"], cfg, ["--lr", "1e-4", "--model.num-slots", "3"], tmp_path)
+    assert [j["name"] for j in jobs] == ["shapes-hard__seed0", "shapes-cswm__seed0", "shapes-hard__seed1",
+                                         "shapes-cswm__seed1"]
+    assert all(j["config"]["lr"] == 1e-4 and j["config"]["model"]["num_slots"] == 3 for j in jobs)
+    assert {j["row"] for j in jobs} == {f"shapes-hard+{jobs[0]['tag']}", f"shapes-cswm+{jobs[0]['tag']}"}
+    assert jobs[0]["tag"].startswith("custom-")
+    plain = sweep.plan(["shapes-hard"], cfg, [], tmp_path)
+    assert plain[0]["row"] == "shapes-hard" and plain[0]["config"]["lr"] == 5e-4
+
+
+@pytest.mark.parametrize("flag", ["--seed", "--out-dir=x", "--run-name", "--threads"])
+def test_plan_rejects_flags_the_sweep_sets(tmp_path, flag):
+    with pytest.raises(ActionbindError, match="set by the sweep"):
+        sweep.plan(["shapes-hard"], sweep.SweepConfig(), [flag, "1"], tmp_path)
+
+
+def test_plan_rejects_bad_overrides(tmp_path):
+    with pytest.raises(ActionbindError, match="do not parse"):
+        sweep.plan(["shapes-hard"], sweep.SweepConfig(), ["--no-such-field", "1"], tmp_path)
+
+
+def test_sweep_runs_records_and_skips(work):
+    p = run("sweep", "shapes-hard", "shapes-cswm", "--seeds", "0", "--results", "res", "--out", "sw", *TINY,
+            *data_args(), cwd=work)
+    assert "2 jobs (2 new)" in p.stdout
+    tag = json.loads((work / "sw/manifest.json").read_text())["jobs"][0]["tag"]
+    for preset in ("shapes-hard", "shapes-cswm"):
+        rec = results.read_record(work / "res" / f"{preset}+{tag}" / "seed0.json")
+        assert rec["preset"] == preset and rec["seed"] == 0 and len(rec["epochs"]) == 2
+        assert rec["config"]["epochs"] == 2 and rec["metadata"]["git_revision"]
+        assert set(rec["eval"]["horizons"]) == {"1", "5", "10"}
+        assert ("binding" in rec["eval"]) == (preset == "shapes-hard")
+    events = [json.loads(l)["event"] for l in (work / "sw/sweep.jsonl").read_text().splitlines()]
+    assert events == ["start", "done", "start", "done"]
+    # the same command again: nothing to do, nothing started
+    p = run("sweep", "shapes-hard", "shapes-cswm", "--seeds", "0", "--results", "res", "--out", "sw", *TINY,
+            *data_args(), cwd=work)
+    assert "2 jobs (2 done)" in p.stdout
+    assert len((work / "sw/sweep.jsonl").read_text().splitlines()) == 4
+    # other settings in the same folder: refused, naming the field
+    p = run("sweep", "shapes-hard", "--seeds", "0", "--results", "res", "--out", "sw", "--tag", tag,
+            "--epochs", "3", "--batch-size", "200", "--precision", "fp32", *data_args(), cwd=work, ok=False)
+    assert p.returncode == 1 and "epochs: 2 -> 3" in p.stderr
+
+
+def test_sweep_resumes_an_interrupted_job_bit_identically(work, monkeypatch):
+    monkeypatch.chdir(work)
+    # an uninterrupted sweep
+    run("sweep", "shapes-hard", "--seeds", "0", "--results", "res", "--out", "a", "--tag", "t", *TINY, *data_args(),
+        cwd=work)
+    # the same job stopped by a time box after its first epoch (the deadline check after each epoch) ...
+    job = sweep.plan(["shapes-hard"], sweep.SweepConfig(seeds="0", tag="t"), TINY + data_args(), work / "b")[0]
+    cfg = train_config_from_dict(job["config"])
+    train(cfg, preset="shapes-hard", progress=False, deadline=time.time())
+    assert sweep.status(job, "res-b") == "partial"
+    # ... and continued by rerunning the sweep
+    p = run("sweep", "shapes-hard", "--seeds", "0", "--results", "res-b", "--out", "b", "--tag", "t", *TINY,
+            *data_args(), cwd=work)
+    assert "1 partial" in p.stdout
+    a = load_file(str(work / "a/runs/shapes-hard__seed0/model.safetensors"))
+    b = load_file(str(work / "b/runs/shapes-hard__seed0/model.safetensors"))
+    assert a.keys() == b.keys() and all((a[k] == b[k]).all() for k in a)
+    ra, rb = (results.read_record(work / d / "shapes-hard+t/seed0.json") for d in ("res", "res-b"))
+    assert ra["eval"]["horizons"] == rb["eval"]["horizons"]
+
+
+def test_sweep_time_box_starts_nothing_after_the_deadline(work):
+    p = run("sweep", "shapes-hard", "--seeds", "0-1", "--results", "res", "--out", "sw", "--max-hours", "1e-9",
+            *TINY, *data_args(), cwd=work)
+    assert "0 of 2 jobs done" in p.stdout and "rerun the same command" in p.stdout
+    assert not (work / "sw/runs").exists() or not any((work / "sw/runs").iterdir())
+
+
+def test_sweep_stops_at_once_on_missing_data(work):
+    p = run("sweep", "shapes-hard", "--seeds", "0", "--out", "sw", "--train-data", "data/shapes-train-small.h5",
+            "--eval-data", "data/nowhere.h5", cwd=work, ok=False)
+    assert p.returncode == 1
+    assert "`actionbind collect shapes-train-small`" in p.stderr and "no collect preset writes it" in p.stderr
+    assert not (work / "sw").exists()
+
+
+def test_sweep_collects_missing_data_once(work):
+    p = run("sweep", "shapes-cswm", "--seeds", "0", "--results", "res", "--out", "sw", "--collect",
+            "--train-data", "data/shapes-train-small.h5", "--eval-data", "data/eval.h5", "--max-train-episodes", "3",
+            *TINY, cwd=work)
+    assert "collecting shapes-train-small" in p.stdout
+    assert (work / "data/shapes-train-small.h5").exists()
+    assert len(list((work / "res").rglob("seed0.json"))) == 1
+
+
+def test_record_of_another_config_is_not_overwritten(work, tmp_path):
+    job = sweep.plan(["shapes-hard"], sweep.SweepConfig(tag="t"), TINY, tmp_path)[0]
+    other = dict(job["config"], lr=1.0)
+    store = tmp_path / "res"
+    results.write_record(store, {"format": results.FORMAT, "format_version": 1, "row": job["row"], "seed": 0,
+                                 "config": other})
+    with pytest.raises(ActionbindError, match="recorded with other settings"):
+        sweep.status(job, str(store))
+
+
+def test_ray_backend_runs_and_skips(work, monkeypatch):
+    ray = pytest.importorskip("ray")
+    monkeypatch.chdir(work)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        cfg = sweep.SweepConfig(seeds="0", backend="ray", cpus_per_job=1, results="res", out="sw")
+        states = sweep.run_sweep(["shapes-hard", "shapes-cswm"], cfg, TINY + data_args())
+        assert states == {"shapes-hard__seed0": "done", "shapes-cswm__seed0": "done"}
+        assert len(list((work / "res").rglob("seed0.json"))) == 2
+        again = sweep.run_sweep(["shapes-hard", "shapes-cswm"], cfg, TINY + data_args())
+        assert set(again.values()) == {"done"}
+        events = [json.loads(l)["event"] for l in (work / "sw/sweep.jsonl").read_text().splitlines()]
+        assert events.count("start") == 2       # the rerun started nothing
+    finally:
+        ray.shutdown()
