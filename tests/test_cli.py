@@ -93,8 +93,13 @@ def test_bench_smoke(tmp_path):
     assert {r["path"] for r in res["training"]} == {"fast", "reference"}
     # hard attention is not a factored-model binding: fwm rows are soft only
     assert {(r["encoder"], r["model"]) for r in res["training"]} == {("small", "hard"), ("small", "soft"), ("fwm", "soft")}
-    # compiled kernels add an eager-kernel row (and its ratio) per C-SWM model; the factored model stays eager
-    assert len(res["speedups"]) == (8 if res["kernels"] == "compiled" else 6)
+    # one ratio per fast row; compiled kernels add an eager-kernel row (and its ratio) per C-SWM model and
+    # precision; the factored model stays eager
+    fast = [r for r in res["training"] if r["path"] == "fast"]
+    assert len(res["speedups"]) == len(fast)
+    compiled = [s for s in res["speedups"] if s["kernels"] == "compiled"]
+    assert all("speedup_over_eager_kernels" in s for s in compiled)
+    assert bool(compiled) == (res["kernels"] == "compiled")
     assert all(r["kernels"] == "eager" for r in res["training"] if r["encoder"] == "fwm")
     assert res["eval"]["episodes"] == 20 and "speed-up" in p.stdout
     assert res["machine"]["allocator"]

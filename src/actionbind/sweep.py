@@ -205,7 +205,17 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
     evaluation = evaluate_run(run_dir) or {}
     record = results.build_record(run_dir, evaluation, row=job["row"], preset=job["preset"], seed=job["seed"],
                                   tag=job["tag"], overrides=job["overrides"])
-    return {"status": "done", "record": record, "seconds": time.time() - t0}
+    return {"status": "done", "record": record, "seconds": time.time() - t0, "node": _node()}
+
+
+def _node() -> str:
+    """The host, and under Ray the id of the node the job ran on."""
+    import socket
+
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        return f"{socket.gethostname()}/ray:{ray.get_runtime_context().get_node_id()[:12]}"
+    return socket.gethostname()
 
 
 def _job_process(spec: dict[str, Any], out_path: str) -> None:
@@ -230,7 +240,7 @@ def _log(sweep_dir: Path, **event: Any) -> None:
 
 def _finish(job: dict[str, Any], outcome: dict[str, Any], sweep_dir: Path, store: str, bar: tqdm) -> str:
     state = outcome.get("status", "failed")
-    extra = {k: v for k, v in outcome.items() if k in ("error", "epochs_done", "seconds")}
+    extra = {k: v for k, v in outcome.items() if k in ("error", "epochs_done", "seconds", "node")}
     if state == "done":
         path = results.write_record(store, outcome["record"])
         extra["record"] = str(path)
