@@ -21,7 +21,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 
 from actionbind.bench import time_interleaved, train_step_closure
 from actionbind.config import ModelConfig
-from actionbind.models.fused import resolve_kernels
+from actionbind.models.kernels import resolve_kernels
 from actionbind.precision import resolve_precision, tune_cpu_allocator
 
 MATMULS = ("mm", "addmm", "bmm")
@@ -50,8 +50,8 @@ def main(binding: str = "hard") -> None:
     cpu = torch.device("cpu")
     precision, kernels = resolve_precision("auto", cpu), resolve_kernels("auto", cpu)
     cfg = ModelConfig(binding=binding)
-    fast, _ = train_step_closure(cfg, 1024, precision, False, kernels)
-    ref, _ = train_step_closure(cfg, 1024, "fp32", True, "eager")
+    fast, _ = train_step_closure(cfg, 1024, precision, kernels)
+    ref, _ = train_step_closure(cfg, 1024, "fp32", "reference")
     secs = time_interleaved({"reference": ref, "fast": fast}, {"reference": 3, "fast": 6})
     rec = RecordMatmuls()
     with rec:

@@ -23,7 +23,7 @@ def shapes_data(tmp_path_factory):
 def pickplace_tiny(tmp_path_factory):
     """A folder with data/train.h5 (40 tower transitions) and data/demos.h5 (2 three-towers demos)."""
     pytest.importorskip("pybullet")
-    from actionbind.data.pickplace import collect_pickplace_demos, collect_pickplace_train
+    from actionbind.data.pickplace.collect import collect_pickplace_demos, collect_pickplace_train
 
     d = tmp_path_factory.mktemp("pickplace")
     collect_pickplace_train(d / "data/train.h5", transitions=40, seed=3, chunk_size=1, progress=False)

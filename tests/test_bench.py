@@ -10,20 +10,29 @@ from actionbind.errors import ActionbindError
 
 def test_train_step_closure_trains_on_the_requested_device():
     cfg = ModelConfig(binding="hard", hidden=32)
-    step, flops = train_step_closure(cfg, 8, "fp32", reference=False, device=torch.device("cpu"))
+    step, flops = train_step_closure(cfg, 8, "fp32", "eager", device=torch.device("cpu"))
     assert flops > 0
-    step()  # forward, backward and an Adam update run without error
+    before = {n: p.detach().clone() for n, p in step.model.named_parameters()}
+    step()                                                     # forward, backward and an Adam update
+    assert all(p.device.type == "cpu" for p in step.model.parameters())
+    moved = [n for n, p in step.model.named_parameters() if not torch.equal(p, before[n])]
+    assert "gnn.node.0.weight" in moved and "attention.key.0.weight" in moved
 
 
 def test_reference_and_fast_steps_count_different_flops():
     cfg = ModelConfig(binding="hard", hidden=32)
-    _, fast = train_step_closure(cfg, 8, "fp32", reference=False)
-    _, ref = train_step_closure(cfg, 8, "fp32", reference=True)
+    _, fast = train_step_closure(cfg, 8, "fp32", "eager")
+    _, ref = train_step_closure(cfg, 8, "fp32", "reference")
     assert ref > fast  # the reference runs K full GNN passes
 
 
-def test_matmul_peak_is_a_positive_rate():
-    assert matmul_peak(torch.float32, torch.device("cpu"), reps=1) > 0
+def test_matmul_peak_is_flops_over_the_fastest_repeat(monkeypatch):
+    import actionbind.bench as bench
+
+    ticks = iter([0.0, 0.5, 10.0, 10.25, 20.0, 20.4])           # three repeats: 0.5 s, 0.25 s, 0.4 s
+    monkeypatch.setattr(bench.time, "perf_counter", lambda: next(ticks))
+    rate = matmul_peak(torch.float32, torch.device("cpu"), reps=3)
+    assert rate == pytest.approx(2 * 2048 ** 3 / 0.25)
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the error where CUDA is missing")
@@ -34,7 +43,7 @@ def test_cuda_bench_without_cuda_is_a_clear_error():
 
 def test_speedups_pair_each_fast_row_with_its_reference():
     row = dict(model="hard", encoder="small")
-    rows = [dict(row, path="reference", precision="fp32", kernels="eager", ms_per_step=1000.0),
+    rows = [dict(row, path="reference", precision="fp32", kernels="reference", ms_per_step=1000.0),
             dict(row, path="fast", precision="bf16", kernels="compiled", ms_per_step=50.0),
             dict(row, path="fast", precision="bf16", kernels="eager", ms_per_step=100.0)]
     out = {(s["precision"], s["kernels"]): s for s in speedups(rows)}

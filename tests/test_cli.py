@@ -81,7 +81,8 @@ def test_pong_collect_train_eval(tmp_path):
 
 def test_demo_smoke(tmp_path):
     p = run("demo", "--workdir", "d", "--train-episodes", "3", "--eval-episodes", "20", "--epochs", "1", cwd=tmp_path)
-    assert "shapes-hard (demo)" in p.stdout and "shapes-hard (paper)" in p.stdout and "98.7" in p.stdout
+    assert "shapes-hard-demo (demo)" in p.stdout and "shapes-hard (paper, 20 seeds)" in p.stdout and "98.7" in p.stdout
+    assert "moved object's slot" in p.stdout                       # binding accuracy of the hard model
 
 
 def test_bench_smoke(tmp_path):
@@ -128,6 +129,6 @@ def test_pickplace_collect_cli(tmp_path):
     p = run("collect", "pickplace-demos-three-towers", "--episodes", "1", "--out", "data/d.h5", cwd=tmp_path)
     stats = json.loads(p.stdout[p.stdout.index("{"):])
     assert stats["path"] == "data/d.h5" and (tmp_path / "data/d.h5").exists()
-    from actionbind.data.pickplace import load_pickplace
+    from actionbind.data.pickplace.collect import load_pickplace
     data = load_pickplace(tmp_path / "data/d.h5")
     assert data.num_episodes == 1 and data["success"].all() and data.num_transitions == 6

@@ -1,6 +1,5 @@
 """The evaluation driver: ranking at every horizon, slot fit and binding accuracy of a trained run."""
 
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -9,7 +8,8 @@ import torch
 from actionbind.config import ModelConfig, TrainConfig
 from actionbind.data.datasets import encode_actions
 from actionbind.data.hdf5 import load_episodes
-from actionbind.evaluate import evaluate, evaluate_run
+from actionbind.evaluate import evaluate_run
+from actionbind.evaluate.gridworld import evaluate
 from actionbind.metrics.binding import assign_slots, slot_object_fit
 from actionbind.runs import load_model
 from actionbind.train import train

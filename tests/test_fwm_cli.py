@@ -21,7 +21,7 @@ def test_train_resume_eval_soft(pp_dir):
             "--run-name", "soft", "--device", "cpu", cwd=d)
     assert "run folder: runs/soft" in p.stdout
     cfg = json.loads((d / "runs/soft/config.json").read_text())
-    assert cfg["model_kind"] == "fwm" and cfg["fwm"]["layers"] == 2 and cfg["lr"] == 5e-5
+    assert cfg["model"]["kind"] == "fwm" and cfg["model"]["layers"] == 2 and cfg["lr"] == 5e-5
     run("train", "--resume", "runs/soft", cwd=d)                       # finished: resumes to a no-op
     p = run("eval", "runs/soft", "--data", "data/demos.h5", "--copies", "2", "--eps-cm", "2", "3",
             "--attention-demos", "2", "--device", "cpu", cwd=d)
@@ -61,9 +61,9 @@ def test_train_eval_baseline_without_simulator(pp_dir):
 
 
 def test_simulator_replay_of_demo_reaches_goal(pp_dir):
-    from actionbind.data.pickplace import load_pickplace
+    from actionbind.data.pickplace.collect import load_pickplace
     from actionbind.envs.pickplace.env import PickPlaceEnv
-    from actionbind.evaluate_fwm import demo_arrays, simulator_goal_check
+    from actionbind.data.pickplace.negatives import demo_arrays, simulator_goal_check
 
     d = load_pickplace(pp_dir / "data/demos.h5")
     env = PickPlaceEnv(task="three-towers")
@@ -77,9 +77,9 @@ def test_simulator_replay_of_demo_reaches_goal(pp_dir):
 
 
 def test_simulated_negatives_are_cached(pp_dir, tmp_path, monkeypatch):
-    import actionbind.evaluate_fwm as ev
-    from actionbind.data.pickplace import load_pickplace
-    from actionbind.evaluate_fwm import demo_arrays, demo_negatives
+    import actionbind.data.pickplace.negatives as ev
+    from actionbind.data.pickplace.collect import load_pickplace
+    from actionbind.data.pickplace.negatives import demo_arrays, demo_negatives
 
     d = load_pickplace(pp_dir / "data/demos.h5")
     demos = [demo_arrays(d, e) for e in range(d.num_episodes)]

@@ -14,10 +14,10 @@ from actionbind.config import FWMConfig
 from actionbind.errors import ActionbindError
 
 
-def tiny(d, fwm=None, **kw):
+def tiny(d, model=None, **kw):
     base = presets.get(presets.TRAIN, "pickplace-soft-l2", "train")
     return replace(base, train_data=str(d / "data/train.h5"), out_dir=str(d / "runs-train"), batch_size=16,
-                   device="cpu", fwm=fwm or replace(base.fwm, hidden=32, edge_dim=16, value_dim=16), **kw)
+                   device="cpu", model=model or replace(base.model, hidden=32, edge_dim=16, value_dim=16), **kw)
 
 
 def test_resume_continues_identically(pickplace_tiny):
@@ -35,12 +35,13 @@ def test_resume_continues_identically(pickplace_tiny):
 
 
 def test_batches_and_data_checks(pickplace_tiny):
-    from actionbind.data.pickplace_sets import PickPlaceTransitions
+    from actionbind.data.pickplace.datasets import PickPlaceTransitions
 
-    data = PickPlaceTransitions.from_file(pickplace_tiny / "data/train.h5", action_type_bit=True, max_episodes=1)
+    cfg = tiny(pickplace_tiny, max_train_episodes=1)
+    data = PickPlaceTransitions.for_training(replace(cfg, model=replace(cfg.model, action_type_bit=True)))
     obs, a, nxt = data.batch(torch.arange(3))
     assert obs.shape == nxt.shape == (3, 6, 14, 18, 18) and a.shape == (3, 3)
     assert (a[:, :2].abs() <= 1).all() and set(a[:, 2].tolist()) <= {0.0, 1.0}
     assert len(data) < 40                                 # only the first episode's transitions
-    with pytest.raises(ActionbindError, match="fwm.in_channels"):
-        train_mod.train(tiny(pickplace_tiny, run_name="bad", fwm=FWMConfig(in_channels=7)), progress=False)
+    with pytest.raises(ActionbindError, match="model.in_channels"):
+        train_mod.train(tiny(pickplace_tiny, run_name="bad", model=FWMConfig(in_channels=7)), progress=False)

@@ -6,10 +6,10 @@ import torch
 from safetensors.torch import load_file
 
 from actionbind import train as train_mod
-from actionbind.models import fused
+from actionbind.models import kernels
 from actionbind.config import ModelConfig, TrainConfig
 from actionbind.errors import ActionbindError
-from actionbind.evaluate import evaluate
+from actionbind.evaluate.gridworld import evaluate
 from actionbind.runs import load_model
 
 
@@ -117,7 +117,7 @@ def test_evaluate_results_and_embeddings(shapes_data, tmp_path):
 
 
 def test_requested_compiled_kernels_are_recorded(shapes_data, tmp_path):
-    if not fused.compiled_kernels_available():
+    if not kernels.compiled_kernels_available():
         pytest.skip("torch.compile cannot build CPU kernels on this machine")
     run = train_mod.train(tiny_cfg(shapes_data[0], tmp_path, run_name="k", epochs=1, kernels="compiled"),
                           preset="shapes-hard", progress=False)
@@ -125,5 +125,5 @@ def test_requested_compiled_kernels_are_recorded(shapes_data, tmp_path):
 
 
 def test_auto_kernels_engage_only_for_large_batches():
-    assert not fused.engages(128, 5) and fused.engages(1024, 5) and fused.engages(256, 1)
-    assert not fused.engages(256, 5, patch_encoder=False)          # the Cubes setting: no kernel reaches its size
+    assert not kernels.engages(128, 5) and kernels.engages(1024, 5) and kernels.engages(256, 1)
+    assert not kernels.engages(256, 5, patch_encoder=False)          # the Cubes setting: no kernel reaches its size

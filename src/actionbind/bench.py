@@ -32,11 +32,10 @@ from pathlib import Path
 import torch
 
 from actionbind.config import FWMConfig, ModelConfig, TrainConfig
-from actionbind.models.loss import contrastive_loss
-from actionbind.models.fused import engages, resolve_kernels, set_kernels
-from actionbind.models.fwm import FactoredWorldModel
-from actionbind.models.world_model import WorldModel
-from actionbind.precision import autocast, resolve_device, resolve_precision, tune_cpu_allocator
+from actionbind.models import build_model
+from actionbind.models.kernels import resolve_kernels, set_kernels
+from actionbind.precision import resolve_device, resolve_precision, tune_cpu_allocator
+from actionbind.train import train_step
 
 
 @dataclass(frozen=True)
@@ -129,30 +128,25 @@ def _fwm_batch(cfg: FWMConfig, B: int):
             torch.rand(shape, generator=g), torch.randperm(B, generator=g))
 
 
-def train_step_closure(cfg: ModelConfig | FWMConfig, B: int, precision: str, reference: bool,
-                       kernels: str = "eager", device: torch.device = torch.device("cpu"),
-                       ) -> tuple[Callable[[], None], int]:
-    """One configuration's training step (forward, backward, Adam; as ``actionbind train`` runs it, with
-    fp16's gradient scaler) as a closure that returns once the device is done, and its FLOPs per step."""
+def train_step_closure(cfg: ModelConfig | FWMConfig, B: int, precision: str, kernels: str = "eager",
+                       device: torch.device = torch.device("cpu")) -> tuple[Callable[[], None], int]:
+    """One configuration's training step (:func:`actionbind.train.train_step`, as ``actionbind train`` runs it;
+    ``kernels`` reference: the original structure with unfused Adam) as a closure that returns once the device
+    is done, and its FLOPs per step."""
     from torch.utils.flop_counter import FlopCounterMode
 
     torch.manual_seed(0)
     factored = isinstance(cfg, FWMConfig)
-    model = (FactoredWorldModel(cfg) if factored else WorldModel(cfg)).to(device)
-    set_kernels(model, kernels)
-    opt = torch.optim.Adam(model.parameters(), lr=5e-4, fused=not reference)
+    model = set_kernels(build_model(cfg).to(device), kernels)
+    opt = torch.optim.Adam(model.parameters(), lr=5e-4, fused=kernels != "reference")
     scaler = torch.amp.GradScaler(device.type, enabled=precision == "fp16")
     obs, a, nxt, perm = (t.to(device) for t in (_fwm_batch(cfg, B) if factored else _batch(cfg, B)))
     mode = "slot_mean" if factored else "per_slot"
 
     def step():
-        with autocast(device, precision):
-            loss, _ = contrastive_loss(model, obs, a, nxt, perm, mode=mode, reference=reference)
-        opt.zero_grad(set_to_none=True)
-        scaler.scale(loss).backward()
-        scaler.step(opt)
-        scaler.update()
+        train_step(model, opt, scaler, (obs, a, nxt), perm, device, precision, mode=mode)
         synchronize(device)
+    step.model = model                                         # for inspection
 
     with FlopCounterMode(display=False) as fc:
         step()
@@ -186,16 +180,16 @@ def bench_training(cfg: BenchConfig, precision: str, device: torch.device = torc
                 continue
             mcfg = FWMConfig(binding=binding) if enc == "fwm" else ModelConfig(binding=binding, encoder=enc)
             # the kernels training would run: eager for the factored model and where no kernel reaches its size
-            kern = "eager" if enc == "fwm" or not engages(B, mcfg.num_slots, enc == "small") else compiled
+            kern = compiled if build_model(mcfg).kernels_engage(B) else "eager"
             # (path, precision, kernels): the fast path as training runs it, then its eager-kernel form, fp32,
             # and the reference; all timed in alternation.
             variants = [("fast", precision, kern), ("fast", precision, "eager"), ("fast", "fp32", kern)]
             if cfg.reference:
-                variants.append(("reference", "fp32", "eager"))
+                variants.append(("reference", "fp32", "reference"))
             variants = list(dict.fromkeys(variants))
             closures, flops = {}, {}
             for v in variants:
-                closures[v], flops[v] = train_step_closure(mcfg, B, v[1], v[0] == "reference", v[2], device)
+                closures[v], flops[v] = train_step_closure(mcfg, B, v[1], v[2], device)
             secs = time_interleaved(closures, {v: cfg.reference_steps if v[0] == "reference" else cfg.steps
                                                for v in variants})
             for (path, prec, k) in variants:
@@ -233,7 +227,7 @@ def speedups(rows: list[dict]) -> list[dict]:
 def bench_eval(episodes: int, precision: str, device: torch.device = torch.device("cpu")) -> dict:
     """Seconds to evaluate an untrained hard-attention model on a fresh Shapes eval set."""
     from actionbind.data.collect import collect_gridworld
-    from actionbind.evaluate import evaluate
+    from actionbind.evaluate.gridworld import evaluate
     from actionbind import runs
 
     with tempfile.TemporaryDirectory() as d:
@@ -245,7 +239,7 @@ def bench_eval(episodes: int, precision: str, device: torch.device = torch.devic
         tcfg = TrainConfig(model=ModelConfig(binding="hard"))
         runs.save_config(run, tcfg, "bench")
         torch.manual_seed(0)
-        runs.save_weights(WorldModel(tcfg.model).state_dict(), run / "model.safetensors")
+        runs.save_weights(build_model(tcfg).state_dict(), run / "model.safetensors")
         out = {"episodes": episodes, "collect_seconds": collect_s, "device": str(device)}
         for prec in dict.fromkeys(["fp32", precision]):
             t = time.perf_counter()

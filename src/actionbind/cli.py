@@ -1,5 +1,6 @@
 """The ``actionbind`` command: a thin mapping of verbs to library functions.
 
+    actionbind --version                    the version
     actionbind presets                      list the named settings
     actionbind collect PRESET [--field v]   write a dataset (HDF5)
     actionbind train PRESET [--field v]     train a world model into a run folder
@@ -28,13 +29,28 @@ from actionbind.errors import ActionbindError
 def _tyro(cls, default, args, prog, description=""):
     import tyro
 
-    return tyro.cli(cls, default=default, args=args, prog=prog, description=description)
+    # AvoidSubcommands: the preset picks the model kind, and its fields are plain --model.<field> flags
+    return tyro.cli(cls, default=default, args=args, prog=prog, description=description,
+                    config=(tyro.conf.AvoidSubcommands,))
+
+
+def preset_lines(table: dict) -> str:
+    """One line per preset: its name and what it reproduces."""
+    return "\n".join(f"  {name:24s} {desc}" for name, (desc, _) in table.items())
+
+
+class ShownHelp(Exception):
+    """Help was asked for and printed: exit 0."""
 
 
 def _split_preset(verb: str, args: list[str], table: dict) -> tuple[str, list[str]]:
+    if args[:1] in (["-h"], ["--help"]):
+        print(f"usage: actionbind {verb} PRESET [--field value ...]   (`actionbind {verb} PRESET --help` lists "
+              f"the fields)\n\n{verb} presets:\n{preset_lines(table)}")
+        raise ShownHelp
     if not args or args[0].startswith("-"):
-        names = ", ".join(table)
-        raise ActionbindError(f"`actionbind {verb}` needs a preset name first; known: {names}")
+        raise ActionbindError(f"`actionbind {verb}` needs a preset name first (`actionbind {verb} --help` lists "
+                              f"them): {', '.join(table)}")
     return args[0], args[1:]
 
 
@@ -42,9 +58,7 @@ def cmd_presets(args: list[str]) -> int:
     from actionbind import presets
 
     for title, table in (("collect", presets.COLLECT), ("train", presets.TRAIN)):
-        print(f"{title} presets:")
-        for name, (desc, _) in table.items():
-            print(f"  {name:24s} {desc}")
+        print(f"{title} presets:\n{preset_lines(table)}")
     return 0
 
 
@@ -57,17 +71,6 @@ def cmd_collect(args: list[str]) -> int:
     cfg = _tyro(type(default), default, rest, f"actionbind collect {name}", presets.COLLECT[name][0])
     print(json.dumps(collect(cfg), indent=2, default=str))
     return 0
-
-
-def _print_eval(name: str, result: dict, preset: str = "") -> None:
-    from actionbind import presets
-    from actionbind.evaluate import format_table
-
-    rows = {name: result}
-    paper = presets.paper_row(preset) if preset else None
-    if paper:
-        rows[f"paper: {preset.removesuffix('-quick')}"] = paper
-    print(format_table(rows, [int(h) for h in result["horizons"]]))
 
 
 def cmd_train(args: list[str]) -> int:
@@ -91,84 +94,34 @@ def cmd_train(args: list[str]) -> int:
         run_dir = train(cfg, preset=name)
     print(f"run folder: {run_dir}")
     from actionbind.evaluate import evaluate_run
+    from actionbind.report.tables import format_result
     from actionbind.runs import load_config
 
     cfg, preset = load_config(run_dir)
     result = evaluate_run(run_dir)
-    if result is not None and cfg.model_kind == "fwm":
-        print(format_fwm(Path(run_dir).name, result, preset))
-    elif result is not None:
-        _print_eval(Path(run_dir).name, result, preset)
+    if result is not None:
+        print(format_result(Path(run_dir).name, result, preset, cfg.model.kind))
     return 0
 
 
 def cmd_eval(args: list[str]) -> int:
-    from actionbind.config import EvalConfig
-    from actionbind.evaluate import evaluate
+    from actionbind.evaluate import EVAL_CONFIGS, evaluate_config
+    from actionbind.report.tables import format_result
     from actionbind.runs import load_config
 
-    run = ""
-    if args and not args[0].startswith("-"):
-        run, args = args[0], args[1:]
-        if load_config(run)[0].model_kind == "fwm":
-            return cmd_eval_fwm(run, args)
-    cfg = _tyro(EvalConfig, EvalConfig(run=run), args, "actionbind eval")
-    if not cfg.run:
-        raise ActionbindError("usage: actionbind eval RUN_DIR [--data EVAL.h5]")
-    train_cfg, preset = load_config(cfg.run)
-    data = cfg.data or train_cfg.eval_data
-    if not data:
-        raise ActionbindError(f"no eval dataset: pass --data (the run {cfg.run} names none)")
-    result = evaluate(cfg.run, data, horizons=cfg.horizons, ks=cfg.ks, dedup=cfg.dedup, ties=cfg.ties,
-                      negatives=cfg.negatives, correlation=cfg.correlation, batch=cfg.batch, device=cfg.device,
-                      precision=cfg.precision, embeddings=cfg.embeddings or None, weights=cfg.weights)
+    if not args or args[0].startswith("-"):
+        if any(a in ("-h", "--help") for a in args):
+            _tyro(EVAL_CONFIGS["cswm"], EVAL_CONFIGS["cswm"](), args, "actionbind eval RUN")
+        raise ActionbindError("usage: actionbind eval RUN_DIR [--data EVAL.h5 ...] (--help after RUN_DIR lists the "
+                              "options of its kind of run)")
+    run, args = args[0], args[1:]
+    train_cfg, preset = load_config(run)
+    kind = train_cfg.model.kind
+    cls = EVAL_CONFIGS[kind]
+    cfg = _tyro(cls, cls(run=run), args, f"actionbind eval RUN ({kind} run)")
+    result = evaluate_config(cfg)
     print(json.dumps(result, indent=2))
-    _print_eval(Path(cfg.run).name, result, preset)
-    return 0
-
-
-def format_fwm(name: str, result: dict, preset: str = "") -> str:
-    """Per task: position RMSE (cm; headline, encoded states) and Hits@1 / MRR (%) per eps; the paper's Fig. 1."""
-    from actionbind.presets import PAPER_FIG1
-
-    lines = [f"{name}  (RMSE cm: rollout t = 0..T / encoded states; ranking: Hits@1, MRR in %)",
-             f"  {'task':26s} {'RMSE':>8s} {'encoded':>8s}  ranking"]
-    rows = dict(result["tasks"])
-    if "zero_shot" in result:
-        rows["zero-shot (pooled)"] = result["zero_shot"]
-    for task, r in rows.items():
-        p = r["position"]
-        rk = "  ".join(f"{k}: H@1 {100 * v['hits@1']:.1f} MRR {100 * v['mrr']:.1f}"
-                       for k, v in r.get("ranking", {}).items() if "hits@1" in v)
-        lines.append(f"  {task:26s} {p['rmse']:8.2f} {p['rmse_encoded']:8.2f}  {rk}")
-    chk = result.get("one_step_train") or {}
-    if chk:
-        lines.append(f"  one-step fit on {chk['transitions']} training transitions (eval mode): squared latent error "
-                     f"{chk['model_sq_error']:.4f} vs {chk['no_change_sq_error']:.4f} for no change")
-    if preset in PAPER_FIG1:
-        rmse, hits = PAPER_FIG1[preset]
-        lines.append(f"  {'paper (Fig. 1, zero-shot)':26s} {rmse:8.2f} {'-':>8s}  H@1 {hits:.1f}")
-    return "\n".join(lines)
-
-
-def cmd_eval_fwm(run: str, args: list[str]) -> int:
-    from actionbind.config import FWMEvalConfig
-    from actionbind.evaluate_fwm import evaluate_fwm
-    from actionbind.runs import load_config
-
-    cfg = _tyro(FWMEvalConfig, FWMEvalConfig(run=run), args, "actionbind eval (factored run)")
-    train_cfg, preset = load_config(cfg.run)
-    data = cfg.data or ((train_cfg.eval_data,) if train_cfg.eval_data else ())
-    if not data:
-        raise ActionbindError(f"no demo files: pass --data DEMOS.h5 [...] (the run {cfg.run} names none)")
-    result = evaluate_fwm(cfg.run, data, probe_data=cfg.probe_data, probe_states=cfg.probe_states,
-                          probe_epochs=cfg.probe_epochs, probe_lr=cfg.probe_lr, probe_batch=cfg.probe_batch,
-                          probe_hidden=cfg.probe_hidden, ranking=cfg.ranking, eps_cm=cfg.eps_cm, copies=cfg.copies,
-                          max_tries=cfg.max_tries, simulate=cfg.simulate, attention_demos=cfg.attention_demos,
-                          seed=cfg.seed, weights=cfg.weights, batch=cfg.batch, device=cfg.device,
-                          negatives_cache=cfg.negatives_cache, workers=cfg.workers)
-    print(json.dumps(result, indent=2))
-    print(format_fwm(Path(cfg.run).name, result, preset))
+    print(format_result(Path(run).name, result, preset, kind))
     return 0
 
 
@@ -183,6 +136,7 @@ def cmd_bench(args: list[str]) -> int:
 def cmd_sweep(args: list[str]) -> int:
     import tyro
 
+    from actionbind import presets
     from actionbind.sweep import SweepConfig, run_sweep
 
     names = []
@@ -190,7 +144,8 @@ def cmd_sweep(args: list[str]) -> int:
         names.append(args.pop(0))
     cfg, overrides = tyro.cli(SweepConfig, args=args, return_unknown_args=True, prog="actionbind sweep PRESET...",
                               description="Train every PRESET at every seed (other flags: `train` overrides "
-                                          "applied to every job).")
+                                          "applied to every job). Training presets:\n"
+                                          + preset_lines(presets.TRAIN))
     states = run_sweep(names, cfg, overrides)
     return 1 if "failed" in states.values() else 0
 
@@ -237,6 +192,12 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(__doc__)
+        cmd_presets([])
+        return 0
+    if argv[0] in ("-V", "--version"):
+        from actionbind import __version__
+
+        print(f"actionbind {__version__}")
         return 0
     verb, rest = argv[0], argv[1:]
     signal.signal(signal.SIGTERM, _terminate)  # `kill` cleans up like Ctrl-C: no half-written files
@@ -245,6 +206,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return VERBS[verb](rest)
+    except ShownHelp:
+        return 0
     except ActionbindError as e:
         print(f"actionbind {verb}: error: {e}", file=sys.stderr)
         return 1

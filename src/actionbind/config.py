@@ -19,6 +19,10 @@ Precision = Literal["auto", "fp32", "bf16", "fp16"]
 
 @dataclass(frozen=True)
 class ModelConfig:
+    """The image world model of the grid worlds and Atari (C-SWM with an action binding)."""
+
+    kind: Literal["cswm"] = "cswm"
+    """Model kind tag (``actionbind.models.MODELS``)."""
     binding: Binding = "hard"
     """How the action reaches the slots: copy (C-SWM baseline), indexed (object-indexed), soft, hard attention."""
     encoder: EncoderKind = "small"
@@ -56,8 +60,10 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class FWMConfig:
-    """The factored world model of the pick-and-place benchmark (``shared/spec/pickplace.md`` §8)."""
+    """The factored world model of the pick-and-place benchmark (``docs/protocol.md``, pick and place)."""
 
+    kind: Literal["fwm"] = "fwm"
+    """Model kind tag (``actionbind.models.MODELS``)."""
     binding: Literal["copy", "soft"] = "copy"
     """copy: the action goes to every slot (the paper's Fig. 1 baseline); soft: soft action attention."""
     layers: int = 1
@@ -110,12 +116,9 @@ class TrainConfig:
     """Optional eval dataset: evaluated with the selected weights when training ends."""
     eval_dedup: Literal["none", "mask", "rank1"] = "none"
     """Dedup by state id in that evaluation: none (grid worlds, as the paper's code) or mask (Atari)."""
-    model: ModelConfig = field(default_factory=ModelConfig)
-    """The world model (model_kind cswm)."""
-    model_kind: Literal["cswm", "fwm"] = "cswm"
-    """cswm: image world model of the grid worlds and Atari (`model`); fwm: factored pick-and-place model (`fwm`)."""
-    fwm: FWMConfig = field(default_factory=FWMConfig)
-    """The factored world model (model_kind fwm; trained on pick-and-place files)."""
+    model: ModelConfig | FWMConfig = field(default_factory=ModelConfig)
+    """The world model: an image world model (grid worlds, Atari; kind cswm) or the factored pick-and-place
+    model (kind fwm). Presets pick the kind; its fields are overridden as --model.<field>."""
     action_encoding: Literal["position", "onehot"] = "position"
     """How raw actions become vectors: position (the paper's 14-dim grid-world vector) or onehot."""
     epochs: int = 100
@@ -140,12 +143,12 @@ class TrainConfig:
     precision: Precision = "auto"
     """auto: bf16 autocast on CPUs with AMX/AVX512-BF16, on CUDA bf16 AMP (fp16 with a gradient scaler
     where the GPU lacks bf16), else fp32."""
-    kernels: Literal["auto", "compiled", "eager"] = "auto"
+    kernels: Literal["auto", "compiled", "eager", "reference"] = "auto"
     """CPU kernels of C-SWM training steps: compiled (the edge MLP, the MLPs' hidden blocks and the patch gather
     fused by torch.compile for large batches; needs a C++ compiler), eager, or auto (compiled where a compiler
     works and the batch reaches a kernel's size threshold, else eager; always eager on CUDA and for the factored
-    model). Same maths either way; recorded in the
-    run metadata."""
+    model); reference runs the original code's structure (slow; for checks). Same maths every way; recorded in
+    the run metadata."""
     device: str = "auto"
     """auto (CUDA when available, else CPU), cpu or cuda."""
     threads: int = 0
@@ -160,6 +163,10 @@ class TrainConfig:
     """Run folder name (default: <preset>__seed<seed>__<time>)."""
     log_every: int = 20
     """Log batch-level scalars every N steps."""
+    track: bool = False
+    """Also log to Weights & Biases (needs the [track] extra; set WANDB_MODE=offline to log locally)."""
+    track_project: str = "actionbind"
+    """W&B project of --track."""
 
     def __post_init__(self):
         if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0:
@@ -170,23 +177,40 @@ class TrainConfig:
             raise ActionbindError(f"encode_passes must be separate or joint, got {self.encode_passes!r}")
         if self.precision not in ("auto", "fp32", "bf16", "fp16"):
             raise ActionbindError(f"precision must be auto, fp32, bf16 or fp16, got {self.precision!r}")
-        if self.model_kind not in ("cswm", "fwm"):
-            raise ActionbindError(f"model_kind must be cswm or fwm, got {self.model_kind!r}")
+        if not isinstance(self.model, (ModelConfig, FWMConfig)):
+            raise ActionbindError(f"model must be a ModelConfig or an FWMConfig, got {type(self.model).__name__}")
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
-def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
-    d = dict(d)
-    model = ModelConfig(**d.pop("model", {}))
-    fwm = FWMConfig(**d.pop("fwm", {}))
-    known = {f.name for f in dataclasses.fields(TrainConfig)}
-    unknown = set(d) - known
+MODEL_CONFIGS = {"cswm": ModelConfig, "fwm": FWMConfig}
+
+
+def _fields(cls: type, d: dict[str, Any], where: str) -> dict[str, Any]:
+    unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
     if unknown:
-        raise ActionbindError(f"unknown config field(s) {sorted(unknown)}")
-    return TrainConfig(model=model, fwm=fwm, **d)
+        raise ActionbindError(f"unknown {where} field(s) {sorted(unknown)}")
+    return d
+
+
+def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
+    """A TrainConfig from its dict (``config.json``). Also reads the layout before the model kind became a tag
+    of ``model`` (``model_kind`` with ``model`` and ``fwm`` beside each other)."""
+    d = dict(d)
+    if "model_kind" in d or "fwm" in d:                       # the earlier layout
+        kind = d.pop("model_kind", "cswm")
+        cswm, fwm = d.pop("model", {}), d.pop("fwm", {})
+        model_d = dict(fwm if kind == "fwm" else cswm, kind=kind)
+    else:
+        model_d = dict(d.pop("model", {}))
+        model_d.setdefault("kind", "cswm")
+    cls = MODEL_CONFIGS.get(model_d["kind"])
+    if cls is None:
+        raise ActionbindError(f"unknown model kind {model_d['kind']!r}; known: {', '.join(MODEL_CONFIGS)}")
+    model = cls(**_fields(cls, model_d, "model"))
+    return TrainConfig(model=model, **_fields(TrainConfig, d, "config"))
 
 
 
@@ -301,7 +325,7 @@ class FWMEvalConfig:
     ranking: bool = True
     """Run the action-sequence ranking."""
     eps_cm: tuple[float, ...] = (3.0,)
-    """Perturbation radii in cm (the spec's default 3; FWM Fig. 6 sweeps 2-6)."""
+    """Perturbation radii in cm (default 3, docs/protocol.md §P9; FWM Fig. 6 sweeps 2-6)."""
     copies: int = 10
     """Perturbed copies (negatives) per demo."""
     max_tries: int = 50

@@ -1,8 +1,14 @@
-"""``actionbind demo``: the quick Shapes reproduction, end to end on local files.
+"""``actionbind demo``: the paper's effect on Shapes in a few minutes, end to end on local files.
 
-Collects a small Shapes train set and eval set, trains the C-SWM baseline and hard attention for a few
-minutes each, evaluates both at 1/5/10 steps, and prints them beside the paper's Table 1 rows. The full
-protocol is ``actionbind collect shapes-train`` / ``shapes-eval`` then ``actionbind train shapes-hard``.
+Collects the Shapes train set (1000 episodes, seed 1) and the full 10,000-episode eval set (seed 2), trains the
+C-SWM baseline and hard attention with the ``shapes-cswm-demo`` / ``shapes-hard-demo`` presets, evaluates both
+at 1/5/10 steps ranked over all 10,000 eval episodes, and prints them beside the paper's Table 1 rows.
+
+What differs from the paper's protocol, to fit a few CPU minutes: both models have hidden width 128 instead of
+512, learn at lr 1e-3 instead of 5e-4, and train for 5 (C-SWM) and 10 (hard attention) epochs instead of 100.
+Hard attention has bound its slots to the objects by then (its 1-step Hits@1 is near 100%); C-SWM has already
+collapsed its slots onto each other (slot correlation near 1) as it does at the full protocol. The full
+protocol is ``actionbind sweep shapes-cswm shapes-hard --seeds 0-19``.
 """
 
 from __future__ import annotations
@@ -13,7 +19,8 @@ from pathlib import Path
 
 from actionbind import presets
 from actionbind.data.collect import collect_gridworld
-from actionbind.evaluate import evaluate, format_table
+from actionbind.evaluate.gridworld import evaluate
+from actionbind.report.tables import format_table
 from actionbind.train import train
 
 
@@ -21,18 +28,20 @@ from actionbind.train import train
 class DemoConfig:
     workdir: str = "demo"
     """Folder for the demo's data and runs."""
-    train_episodes: int = 300
-    """100-step Shapes training episodes (the paper: 1000)."""
-    eval_episodes: int = 1000
-    """10-step Shapes eval episodes (the paper: 10000)."""
-    epochs: int = 20
-    """Training epochs per model (the paper: 100)."""
-    models: tuple[str, ...] = ("shapes-cswm", "shapes-hard")
-    """Training presets to run."""
+    train_episodes: int = 1000
+    """100-step Shapes training episodes (the paper's 1000)."""
+    eval_episodes: int = 10000
+    """10-step Shapes eval episodes ranked against each other (the paper's 10000)."""
+    models: tuple[str, ...] = ("shapes-cswm-demo", "shapes-hard-demo")
+    """Training presets to run (their epochs, width and learning rate apply)."""
     seed: int = 0
     """Training seed."""
+    epochs: int = 0
+    """Train every model for this many epochs instead of its preset's (0: the presets'; for quick checks)."""
     precision: str = "auto"
     """Training numerics: auto (bf16 where the CPU is fast at it), fp32 or bf16."""
+    workers: int = 2
+    """Collection worker processes."""
 
 
 def run_demo(cfg: DemoConfig) -> dict:
@@ -41,15 +50,16 @@ def run_demo(cfg: DemoConfig) -> dict:
     data = work / "data"
     train_path, eval_path = data / f"shapes-train-{cfg.train_episodes}.h5", data / f"shapes-eval-{cfg.eval_episodes}.h5"
     if not train_path.exists():
-        collect_gridworld("actionbind/ShapesTrain-v0", train_path, cfg.train_episodes, 1)
+        collect_gridworld("actionbind/ShapesTrain-v0", train_path, cfg.train_episodes, 1, workers=cfg.workers)
     if not eval_path.exists():
-        collect_gridworld("actionbind/ShapesEval-v0", eval_path, cfg.eval_episodes, 2)
+        collect_gridworld("actionbind/ShapesEval-v0", eval_path, cfg.eval_episodes, 2, workers=cfg.workers)
+    print(f"data ready in {time.perf_counter() - t0:.0f} s")
     rows: dict = {}
     for name in cfg.models:
         base = presets.get(presets.TRAIN, name, "train")
-        tcfg = replace(base, train_data=str(train_path), eval_data=str(eval_path), epochs=cfg.epochs, seed=cfg.seed,
-                       precision=cfg.precision,
-                       out_dir=str(work / "runs"), run_name=f"{name}__seed{cfg.seed}__e{cfg.epochs}")
+        base = replace(base, epochs=cfg.epochs or base.epochs)
+        tcfg = replace(base, train_data=str(train_path), eval_data=str(eval_path), seed=cfg.seed,
+                       precision=cfg.precision, out_dir=str(work / "runs"), run_name=f"{name}__seed{cfg.seed}")
         run_dir = Path(tcfg.out_dir) / tcfg.run_name
         t = time.perf_counter()
         if (run_dir / "trainer_state.pt").exists():
@@ -58,13 +68,17 @@ def run_demo(cfg: DemoConfig) -> dict:
             train(tcfg, preset=name)
         train_s = time.perf_counter() - t
         res = evaluate(run_dir, eval_path)
-        print(f"{name}: trained in {train_s:.0f} s, evaluated in {res['seconds']:.1f} s")
+        print(f"{name}: trained {base.epochs} epochs in {train_s:.0f} s, evaluated in {res['seconds']:.0f} s")
         rows[f"{name} (demo)"] = res
-        rows[f"{name} (paper)"] = presets.paper_row(name)
+        rows[f"{presets.paper_preset(name)} (paper, 20 seeds)"] = presets.paper_row(name)
     print()
-    print(f"Shapes, {cfg.train_episodes} train episodes, {cfg.epochs} epochs, seed {cfg.seed}; "
-          f"ranked among {cfg.eval_episodes} eval episodes (paper: 1000 episodes, 100 epochs, 10000 eval, "
-          f"mean of 20 seeds)")
+    print(f"Shapes, {cfg.train_episodes} train episodes, seed {cfg.seed}, ranked among {cfg.eval_episodes} eval "
+          "episodes; demo models: hidden 128, lr 1e-3, 5 / 10 epochs (paper: hidden 512, lr 5e-4, 100 epochs)")
     print(format_table(rows))
+    for name, res in rows.items():
+        if res.get("binding"):
+            b = res["binding"]
+            print(f"{name}: the attention's argmax is the moved object's slot in {100 * b['accuracy']:.1f}% of the "
+                  f"eval transitions (mean weight on it {b['mean_weight']:.2f})")
     print(f"\ntotal {time.perf_counter() - t0:.0f} s; runs in {work / 'runs'}")
     return rows

@@ -59,18 +59,18 @@ def _atari(game: str, binding: str) -> TrainConfig:
 
 
 def _pickplace(binding: str, layers: int) -> TrainConfig:
-    """Fig. 1 settings (spec §8): Adam 5e-5, batch 256, 200 epochs, slot-mean hinge, last-epoch weights, s_t and
+    """Fig. 1 settings: Adam 5e-5, batch 256, 200 epochs, slot-mean hinge, last-epoch weights, s_t and
     s_t+1 in separate encoder passes as in the papers' code (``--encode-passes joint`` is what trains a usable
     model on this data; see the README's pick-and-place results)."""
-    return TrainConfig(train_data="data/pickplace-train.h5", model_kind="fwm",
-                       fwm=FWMConfig(binding=binding, layers=layers), epochs=200, batch_size=256, lr=5e-5,
+    return TrainConfig(train_data="data/pickplace-train.h5",
+                       model=FWMConfig(binding=binding, layers=layers), epochs=200, batch_size=256, lr=5e-5,
                        hinge_mode="slot_mean", select_best=False)
 
 
 TRAIN: dict[str, tuple[str, TrainConfig]] = {
     "shapes-cswm": ("Table 1, Shapes, C-SWM (action copied to every slot, per-slot hinge)",
                     replace(_shapes, model=_model("copy", "small"))),
-    "shapes-soft": ("Table 1, Shapes, Soft attention (value size 512; settings assumed as the spec says)",
+    "shapes-soft": ("Table 1, Shapes, Soft attention (value size 512; lr and epochs assumed, docs/protocol.md §C9)",
                     replace(_shapes, model=_model("soft", "small"))),
     "shapes-hard": ("Table 1, Shapes, Hard attention", replace(_shapes, model=_model("hard", "small"))),
     "cubes-cswm": ("Table 1, Cubes, C-SWM", replace(_cubes, model=_model("copy", "large"))),
@@ -87,6 +87,10 @@ TRAIN: dict[str, tuple[str, TrainConfig]] = {
     "shapes-hard-quick": ("quick demo: Shapes hard attention on the small data sets, 8 epochs",
                           replace(_shapes, train_data="data/shapes-train-small.h5",
                                   eval_data="data/shapes-eval-small.h5", epochs=8, model=_model("hard", "small"))),
+    "shapes-cswm-demo": ("the demo's C-SWM: Shapes, hidden width 128, lr 1e-3, 5 epochs (not a paper setting)",
+                         replace(_shapes, epochs=5, lr=1e-3, model=ModelConfig(binding="copy", hidden=128))),
+    "shapes-hard-demo": ("the demo's hard attention: Shapes, hidden width 128, lr 1e-3, 10 epochs (not a paper "
+                         "setting)", replace(_shapes, epochs=10, lr=1e-3, model=ModelConfig(binding="hard", hidden=128))),
     **{f"{g}-{b}": (f"Table 1, {name}, {label}", _atari(g, binding))
        for g, name in (("pong", "Pong"), ("spaceinvaders", "Space Invaders"))
        for b, binding, label in (("cswm", "copy", "C-SWM"), ("soft", "soft", "Soft attention"),
@@ -127,9 +131,17 @@ PAPER_FIG1 = {"pickplace-fwm-l1": (4.2, 27.0), "pickplace-fwm-l2": (1.92, 95.5),
               "pickplace-soft-l3": (1.41, 97.7), "pickplace-soft-l4": (1.38, 97.8)}
 
 
+def paper_preset(preset: str) -> str:
+    """The Table 1 row a reduced setting stands in for: ``shapes-hard-quick`` and ``shapes-hard-demo`` ->
+    ``shapes-hard``."""
+    for suffix in ("-quick", "-demo"):
+        preset = preset.removesuffix(suffix)
+    return preset
+
+
 def paper_row(preset: str) -> dict | None:
     """Table 1 values of a preset in the shape of an eval result (fractions), or None."""
-    row = PAPER_TABLE1.get(preset.removesuffix("-quick"))
+    row = PAPER_TABLE1.get(paper_preset(preset))
     if row is None:
         return None
     out: dict = {"horizons": {}, "slot_correlation": row[-1][0]}

@@ -37,13 +37,20 @@ from actionbind.config import TrainConfig, to_dict, train_config_from_dict
 from actionbind.errors import ActionbindError
 
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
 def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> None:
+    """Write ``path`` through ``write(tmp)`` on a temporary file beside it, then rename: a reader sees the old
+    file or the new one, never a torn one. The file gets the usual permissions (0666 less the umask)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     os.close(fd)
     try:
         write(tmp)
+        os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -54,6 +61,16 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     def w(tmp: str) -> None:
         Path(tmp).write_text(text)
     atomic_write(path, w)
+
+
+def atomic_save_npz(path: str | os.PathLike, arrays: dict[str, Any]) -> None:
+    """Write arrays as a compressed ``.npz`` at exactly ``path``, atomically."""
+    import numpy as np
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, **arrays)
+    atomic_write(path, write)
 
 
 def save_weights(state: dict[str, torch.Tensor], path: str | os.PathLike) -> None:
@@ -122,23 +139,14 @@ def append_jsonl(path: Path, record: dict[str, Any]) -> None:
         f.flush()
 
 
-def build_model(cfg: TrainConfig) -> torch.nn.Module:
-    """A fresh world model of ``cfg.model_kind``: WorldModel(cfg.model) or FactoredWorldModel(cfg.fwm)."""
-    if cfg.model_kind == "fwm":
-        from actionbind.models.fwm import FactoredWorldModel
-
-        return FactoredWorldModel(cfg.fwm)
-    from actionbind.models.world_model import WorldModel
-
-    return WorldModel(cfg.model)
-
-
 def load_model(run_dir: str | os.PathLike, weights: str = "model.safetensors", device: str = "cpu"):
     """The world model of a run folder with its selected weights, in eval mode."""
     cfg, _ = load_config(run_dir)
     path = Path(run_dir) / weights
     if not path.exists():
         raise ActionbindError(f"{path} not found: the run has not finished an epoch yet")
+    from actionbind.models import build_model
+
     model = build_model(cfg)
     state = load_file(str(path))
     try:
@@ -172,3 +180,76 @@ def read_jsonl(path: str | os.PathLike) -> list[dict[str, Any]]:
         except json.JSONDecodeError:
             continue
     return out
+
+
+def flat_metrics(evaluation: dict) -> dict[str, float]:
+    """The headline numbers of an evaluation as flat ``eval/...`` scalars (TensorBoard, trackers)."""
+    out: dict[str, float] = {}
+    for h, res in evaluation.get("horizons", {}).items():
+        for k, v in res.items():
+            if isinstance(v, (int, float)) and k != "duplicate_pairs":
+                out[f"eval/{h}-step/{k}"] = float(v)
+    for key in ("slot_correlation",):
+        if key in evaluation:
+            out[f"eval/{key}"] = float(evaluation[key])
+    for k in ("accuracy", "mean_weight"):
+        if k in evaluation.get("binding", {}):
+            out[f"eval/binding_{k}"] = float(evaluation["binding"][k])
+    for task, res in {**evaluation.get("tasks", {}), **({"zero_shot": evaluation["zero_shot"]}
+                                                       if "zero_shot" in evaluation else {})}.items():
+        out[f"eval/{task}/rmse_cm"] = float(res["position"]["rmse"])
+        for eps, rk in res.get("ranking", {}).items():
+            if "hits@1" in rk:
+                out[f"eval/{task}/hits@1_{eps}"] = float(rk["hits@1"])
+    return out
+
+
+def log_evaluation(run_dir: str | os.PathLike, evaluation: dict) -> None:
+    """Add an end-of-training evaluation to the run's TensorBoard: ``eval/...`` scalars at the last step and
+    the run's hyper-parameters beside them (``add_hparams``), and to its tracker when one is configured."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    cfg, preset = load_config(run_dir)
+    metrics = flat_metrics(evaluation)
+    step = max((r.get("step", 0) for r in read_jsonl(Path(run_dir) / "metrics.jsonl") if "epoch" in r), default=0)
+    tb = SummaryWriter(str(Path(run_dir) / "tb"))
+    for k, v in metrics.items():
+        tb.add_scalar(k, v, step)
+    hparams = {k: v for k, v in _flatten(to_dict(cfg)).items() if isinstance(v, (int, float, str, bool))}
+    tb.add_hparams({"preset": preset, **hparams}, {f"hparam/{k}": v for k, v in metrics.items()},
+                   run_name="hparams")
+    tb.close()
+    if cfg.track:
+        tracker = Tracker(cfg, Path(run_dir))
+        tracker.log(metrics, step=step)
+        tracker.finish()
+
+
+def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+class Tracker:
+    """Optional Weights & Biases logging of a run (``--track``; ``pip install -e ".[track]"``): the config, the
+    epoch scalars and the evaluation, under the run folder's name (resumed runs continue the same W&B run)."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path):
+        try:
+            import wandb
+        except ImportError:
+            raise ActionbindError('--track needs Weights & Biases: pip install -e ".[track]"') from None
+        self._wandb = wandb
+        self._run = wandb.init(project=cfg.track_project, name=run_dir.name, id=run_dir.name.replace("__", "-"),
+                               resume="allow", config=to_dict(cfg), dir=str(run_dir))
+
+    def log(self, scalars: dict[str, float], step: int) -> None:
+        self._run.log(scalars, step=step)
+
+    def finish(self) -> None:
+        self._run.finish()

@@ -97,7 +97,7 @@ def _resolve(preset: str, overrides: list[str]) -> TrainConfig:
         return default
     try:
         return tyro.cli(TrainConfig, default=default, args=overrides, prog=f"actionbind sweep {preset}",
-                        console_outputs=False)
+                        console_outputs=False, config=(tyro.conf.AvoidSubcommands,))
     except SystemExit:
         raise ActionbindError(f"train overrides {' '.join(overrides)!r} do not parse for preset {preset} "
                               f"(see `actionbind train {preset} --help`)") from None
@@ -118,6 +118,13 @@ def plan(preset_names: list[str], cfg: SweepConfig, overrides: list[str], sweep_
             jobs.append({"name": name, "preset": p, "seed": seed, "row": results.row_name(p, tag), "tag": tag,
                          "overrides": overrides, "config": to_dict(job_cfg)})
     return jobs
+
+
+def canonical(config: dict[str, Any]) -> dict[str, Any]:
+    """A config dict in the current layout (manifests and records of earlier versions compare equal)."""
+    from actionbind.config import train_config_from_dict
+
+    return to_dict(train_config_from_dict(config))
 
 
 def _first_difference(a: Any, b: Any, path: str = "") -> str:
@@ -143,9 +150,9 @@ def open_sweep(sweep_dir: Path, jobs: list[dict[str, Any]], store: str) -> list[
     known = {j["name"]: j for j in manifest["jobs"]}
     for job in jobs:
         old = known.get(job["name"])
-        if old is not None and old["config"] != job["config"]:
+        if old is not None and canonical(old["config"]) != job["config"]:
             raise ActionbindError(f"sweep {sweep_dir} already has job {job['name']} with other settings "
-                                  f"({_first_difference(old['config'], job['config'])}); use another --out")
+                                  f"({_first_difference(canonical(old['config']), job['config'])}); use another --out")
         if old is None:
             manifest["jobs"].append(job)
     runs.atomic_write_text(path, json.dumps(manifest, indent=1))
@@ -157,9 +164,10 @@ def status(job: dict[str, Any], store: str) -> str:
     rec_path = results.record_path(store, job["row"], job["seed"])
     if rec_path.exists():
         rec = results.read_record(rec_path)
-        if rec["config"] != job["config"]:
+        recorded = canonical(rec["config"])
+        if recorded != job["config"]:
             raise ActionbindError(f"{rec_path} was recorded with other settings "
-                                  f"({_first_difference(rec['config'], job['config'])}); move it or use --tag")
+                                  f"({_first_difference(recorded, job['config'])}); move it or use --tag")
         return "done"
     run_dir = Path(job["config"]["out_dir"]) / job["name"]
     done = runs.epochs_done(run_dir)

@@ -1,4 +1,4 @@
-"""The training loop: contrastive training of a world model with best-epoch selection (``cswm.md`` §8).
+"""The training loop: contrastive training of a world model with best-epoch selection (``docs/protocol.md``).
 
 One visible function, :func:`train`. Per epoch: shuffled mini-batches (``drop_last=False``), one fresh
 permutation of the batch for the negatives, Adam. The epoch score is ``sum(batch losses) / N`` as in the
@@ -6,9 +6,9 @@ paper's code; after every epoch that beats the best score the weights are kept, 
 run's final model. Every epoch ends with a checkpoint, so ``--resume`` continues an interrupted run from the
 last finished epoch with identical RNG streams.
 
-``cfg.model_kind`` picks the data and the model: ``cswm`` (grid worlds, Atari: :class:`TransitionSet`,
-:class:`WorldModel`) or ``fwm`` (pick and place: :class:`PickPlaceTransitions`, :class:`FactoredWorldModel`);
-the loop and the loss are the same.
+The model config's kind picks the data and the model through their registries
+(:data:`actionbind.data.TRAINING_SETS`, :data:`actionbind.models.MODELS`): image world models for the grid
+worlds and Atari, the factored model for pick and place; the loop, the step and the loss are the same.
 """
 
 from __future__ import annotations
@@ -24,34 +24,33 @@ from safetensors.torch import load_file
 from tqdm import tqdm
 
 from actionbind.config import TrainConfig, to_dict
-from actionbind.data.datasets import TransitionSet
-from actionbind.data.hdf5 import load_episodes
-from actionbind.data.pickplace_sets import PickPlaceTransitions
+from actionbind.data import training_set
 from actionbind.errors import ActionbindError
+from actionbind.models import build_model
+from actionbind.models.kernels import resolve_kernels, set_kernels
 from actionbind.models.loss import contrastive_loss
-from actionbind.models.fused import engages, resolve_kernels, set_kernels
 from actionbind.precision import autocast, resolve_device, resolve_precision, tune_cpu_allocator
 from actionbind import runs
 
 
-def check_data_fits(cfg: TrainConfig, channels: int, action_dim: int, image_size: int, source: str) -> None:
-    m = cfg.model
-    if channels != m.in_channels:
-        raise ActionbindError(f"{source}: observations have {channels} channels but model.in_channels is "
-                              f"{m.in_channels}")
-    if action_dim != m.action_dim:
-        raise ActionbindError(f"{source}: actions encoded as {cfg.action_encoding!r} have {action_dim} dims but "
-                              f"model.action_dim is {m.action_dim}")
-    if image_size != m.image_size:
-        raise ActionbindError(f"{source}: frames are {image_size} px but model.image_size is {m.image_size}")
-
-
-def check_pickplace_fits(cfg: TrainConfig, channels: int, num_slots: int, source: str) -> None:
-    f = cfg.fwm
-    if channels != f.in_channels:
-        raise ActionbindError(f"{source}: object crops have {channels} channels but fwm.in_channels is {f.in_channels}")
-    if num_slots != f.num_slots:
-        raise ActionbindError(f"{source}: states hold {num_slots} objects but fwm.num_slots is {f.num_slots}")
+def train_step(model: torch.nn.Module, opt: torch.optim.Optimizer, scaler: torch.amp.GradScaler,
+               batch: tuple[torch.Tensor, torch.Tensor, torch.Tensor], perm: torch.Tensor, device: torch.device,
+               precision: str, *, sigma: float = 0.5, hinge: float = 1.0, mode: str = "per_slot",
+               joint: bool = False) -> dict[str, torch.Tensor]:
+    """One optimisation step on ``batch`` = (obs, action, next_obs) with negatives ``perm``: the loss under
+    autocast, backward (through fp16's gradient scaler when it is on), Adam. Returns the loss parts; raises
+    before the update when the loss is not finite."""
+    obs, action, next_obs = batch
+    with autocast(device, precision):
+        loss, parts = contrastive_loss(model, obs, action, next_obs, perm, sigma=sigma, hinge=hinge, mode=mode,
+                                       joint=joint)
+    if not torch.isfinite(loss):
+        raise FloatingPointError(f"non-finite loss ({loss.item()})")
+    opt.zero_grad(set_to_none=True)
+    scaler.scale(loss).backward()
+    scaler.step(opt)
+    scaler.update()
+    return parts
 
 
 def seed_everything(seed: int) -> None:
@@ -83,26 +82,15 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
     allocator = tune_cpu_allocator() if device.type == "cpu" else "default"
 
     # -- data ----------------------------------------------------------------------------------------
-    if cfg.model_kind == "fwm":
-        data = PickPlaceTransitions.from_file(cfg.train_data, device, cfg.fwm.action_type_bit,
-                                              cfg.max_train_episodes or None)
-        check_pickplace_fits(cfg, data.channels, data.num_slots, cfg.train_data)
-    else:
-        episodes = load_episodes(cfg.train_data, cfg.max_train_episodes or None)
-        data = TransitionSet(episodes, cfg.action_encoding, device)
-        check_data_fits(cfg, data.channels, data.action_dim, episodes.frames.shape[-2], cfg.train_data)
-        del episodes
+    data = training_set(cfg, device)
     N = len(data)
-    raw = cfg.model_kind == "cswm"   # grid/Atari encoders take the uint8 frames themselves
 
     # -- model, optimiser, RNG -----------------------------------------------------------------------
     seed_everything(cfg.seed)
-    model = runs.build_model(cfg).to(device)
+    model = build_model(cfg).to(device)
     # auto: compile only where some kernel would engage (no compiler probe for small batches)
-    m = cfg.model
-    wanted = cfg.kernels if cfg.kernels != "auto" or engages(cfg.batch_size, m.num_slots, m.encoder == "small") \
-        else "eager"
-    kernels = resolve_kernels(wanted, device) if cfg.model_kind == "cswm" else "eager"
+    wanted = cfg.kernels if cfg.kernels != "auto" or model.kernels_engage(cfg.batch_size) else "eager"
+    kernels = resolve_kernels(wanted, device, model.has_compiled_kernels)
     set_kernels(model, kernels)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), eps=1e-8, fused=True)
     scaler = torch.amp.GradScaler("cuda", enabled=precision == "fp16")
@@ -136,6 +124,7 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
     tb = SummaryWriter(str(run_dir / "tb"))
     if start_epoch == 0:
         tb.add_text("config", "```\n" + json.dumps(to_dict(cfg), indent=2) + "\n```")
+    tracker = runs.Tracker(cfg, run_dir) if cfg.track else None
 
     # -- loop ----------------------------------------------------------------------------------------
     batches = math.ceil(N / cfg.batch_size)
@@ -147,20 +136,14 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
         total = torch.zeros((), dtype=torch.float64, device=device)
         for b in range(batches):
             idx = order[b * cfg.batch_size:(b + 1) * cfg.batch_size]
-            obs, action, next_obs = data.batch(idx, raw=True) if raw else data.batch(idx)
             perm = torch.from_numpy(negatives.permutation(len(idx))).to(device)
-            with autocast(device, precision):
-                loss, parts = contrastive_loss(model, obs, action, next_obs, perm, sigma=cfg.sigma,
-                                               hinge=cfg.hinge, mode=cfg.hinge_mode,
-                                               joint=cfg.encode_passes == "joint")
-            if not torch.isfinite(loss):
-                raise ActionbindError(f"non-finite loss ({loss.item()}) at epoch {epoch} step {step} of "
-                                      f"{run_dir}: lower --lr or use --precision fp32")
-            opt.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
-            scaler.step(opt)
-            scaler.update()
-            total += loss.detach()
+            try:
+                parts = train_step(model, opt, scaler, data.batch(idx), perm, device, precision, sigma=cfg.sigma,
+                                   hinge=cfg.hinge, mode=cfg.hinge_mode, joint=cfg.encode_passes == "joint")
+            except FloatingPointError as e:
+                raise ActionbindError(f"{e} at epoch {epoch} step {step} of {run_dir}: lower --lr or use "
+                                      "--precision fp32") from None
+            total += parts["loss"]
             step += 1
             if step % cfg.log_every == 0:
                 for k, v in parts.items():
@@ -184,13 +167,20 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
                   "best_loss": best_score, "improved": improved,
                   "seconds": seconds, "transitions_per_s": N / seconds}
         runs.append_jsonl(run_dir / "metrics.jsonl", record)
-        tb.add_scalar("epoch/loss", total.item() / batches, epoch)
-        tb.add_scalar("epoch/seconds", seconds, epoch)
+        # TensorBoard's epoch/<name> is metrics.jsonl's <name> (train/<part>: batch values every log_every steps)
+        scalars = {k: record[k] for k in ("loss", "mean_batch_loss", "best_loss", "seconds", "transitions_per_s")}
+        scalars["lr"] = opt.param_groups[0]["lr"]
+        for k, v in scalars.items():
+            tb.add_scalar(f"epoch/{k}", v, epoch)
         tb.flush()
+        if tracker is not None:
+            tracker.log({f"epoch/{k}": v for k, v in scalars.items()}, step=step)
         if stop_after_epoch is not None and epoch + 1 >= stop_after_epoch:
             break
         if deadline is not None and time.time() + seconds > deadline:
             break
     bar.close()
     tb.close()
+    if tracker is not None:
+        tracker.finish()
     return run_dir

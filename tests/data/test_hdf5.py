@@ -4,7 +4,7 @@ import pytest
 
 from actionbind.data.collect import collect_gridworld
 from actionbind.data.datasets import PathSet, TransitionSet, encode_actions
-from actionbind.data.hdf5 import EpisodeWriter, load_episodes, read_attrs
+from actionbind.data.hdf5 import EpisodeWriter, load_episodes
 from actionbind.envs.gridworld import position_action, render_shapes
 from actionbind.errors import ActionbindError
 
@@ -24,7 +24,7 @@ def test_round_trip_and_attrs(tmp_path):
     assert ep.frames.dtype == np.uint8 and ep.frames.shape == (3, 5, 50, 50, 3)
     assert ep.actions.tolist()[2] == [2, 3, 4, 5]
     assert ep.extras["positions"].shape == (3, 5, 5, 2) and ep.state_ids is ep.extras["positions"]
-    attrs = read_attrs(p)
+    attrs = ep.attrs
     assert attrs["episodes"] == 3 and attrs["env_id"] == "x" and "numpy" in attrs["versions"]
     assert not (tmp_path / "a.h5.partial").exists()
 
@@ -103,10 +103,10 @@ def test_transition_and_path_sets(shapes_data):
     import torch
     idx = torch.tensor([0, 99, 100, 599])
     obs, act, nxt = ts.batch(idx)
-    assert obs.shape == (4, 3, 50, 50) and obs.dtype == torch.float32 and 0 <= obs.min() and obs.max() <= 1
+    assert obs.shape == (4, 3, 50, 50) and obs.dtype == torch.uint8      # the encoders take uint8 frames
     # transition 100 is episode 1 step 0
-    np.testing.assert_allclose(obs[2].numpy(), ep.frames[1, 0].transpose(2, 0, 1) / 255.0, rtol=0, atol=1e-7)
-    np.testing.assert_allclose(nxt[1].numpy(), ep.frames[0, 100].transpose(2, 0, 1) / 255.0, rtol=0, atol=1e-7)
+    np.testing.assert_array_equal(obs[2].numpy(), ep.frames[1, 0].transpose(2, 0, 1))
+    np.testing.assert_array_equal(nxt[1].numpy(), ep.frames[0, 100].transpose(2, 0, 1))
     np.testing.assert_array_equal(act[3].numpy(), position_action(ep.actions[5, 99], ep.extras["positions"][5, 99]))
     assert encode_actions(ep, "onehot").shape == (6, 100, 20)
     ps = PathSet(load_episodes(ev), "position")

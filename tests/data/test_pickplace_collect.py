@@ -7,8 +7,8 @@ import pytest
 
 pytest.importorskip("pybullet")
 
-import actionbind.data.pickplace as pp  # noqa: E402
-from actionbind.data.pickplace import (  # noqa: E402
+import actionbind.data.pickplace.collect as pp  # noqa: E402
+from actionbind.data.pickplace.collect import (  # noqa: E402
     STATE_FIELDS, collect_pickplace_demos, collect_pickplace_train, load_pickplace, open_pickplace,
 )
 from actionbind.envs.pickplace.env import PickPlaceEnv  # noqa: E402

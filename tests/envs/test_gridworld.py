@@ -7,7 +7,7 @@ from gymnasium.utils.env_checker import check_env
 
 import actionbind.envs  # noqa: F401
 from actionbind.envs import GRIDWORLD_IDS
-from actionbind.envs.gridworld import GridWorld, STENCILS, indexed_action, position_action, render_shapes
+from actionbind.envs.gridworld import GridWorld, STENCILS, position_action, render_shapes
 
 # Golden vectors of shared/spec/gridworlds.md §6 (legacy mode).
 GOLDEN = [
@@ -150,12 +150,6 @@ def test_position_action_uses_pre_move_position():
     for i in range(2):
         for j in range(2):
             np.testing.assert_array_equal(batched[i, j], position_action(acts[i, j], info["positions"]))
-
-
-def test_indexed_action():
-    v = indexed_action(np.array([0, 7, 19]))
-    assert v.shape == (3, 5, 4)
-    assert v[1, 1, 3] == 1 and v[1].sum() == 1 and v[2, 4, 3] == 1 and v[0, 0, 0] == 1
 
 
 def test_invalid_action_rejected():

@@ -327,6 +327,8 @@ def test_tower_expert_builds_the_tower(env, tmp_path):
     assert steps == 6 and info["success"] and terminated and reward == 1.0
     png = env.save_png(tmp_path / "tower.png")
     assert Image.open(png).size[0] > 500
+    assert env.render() is None                                   # made without a render mode
+    env.render_mode = "rgb_array"
     assert env.render().shape == (90, 180, 3)
 
 

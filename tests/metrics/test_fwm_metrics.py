@@ -1,11 +1,12 @@
-"""Pick-and-place metrics (spec pickplace.md §9): position RMSE, candidate ranking, perturbations, probe."""
+"""Pick-and-place metrics: position RMSE, candidate ranking, perturbations, probe."""
 
 import numpy as np
 import pytest
 import torch
 
 from actionbind.envs.pickplace import config as C
-from actionbind.evaluate_fwm import perturb_actions, sample_negatives, train_probe
+from actionbind.data.pickplace.negatives import perturb_actions, sample_negatives
+from actionbind.metrics.probe import train_probe
 from actionbind.metrics import candidate_ranks, hits_at, mrr, position_rmse
 
 

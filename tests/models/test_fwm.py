@@ -5,10 +5,11 @@ import pytest
 import torch
 
 from actionbind.config import FWMConfig, TrainConfig, to_dict, train_config_from_dict
-from actionbind.data.pickplace_sets import factored_batch
+from actionbind.data.pickplace.datasets import factored_batch
 from actionbind.envs.pickplace.observe import coord_table, factored_state
 from actionbind.errors import ActionbindError
 from actionbind.models.fwm import FactoredWorldModel
+from actionbind.models.kernels import set_kernels
 from actionbind.models.loss import contrastive_loss, energy_norm
 
 
@@ -125,16 +126,21 @@ def test_factored_batch_matches_numpy():
 
 
 def test_config_roundtrip_and_validation():
-    cfg = TrainConfig(model_kind="fwm", fwm=FWMConfig(binding="soft", layers=3))
+    cfg = TrainConfig(model=FWMConfig(binding="soft", layers=3))
     assert train_config_from_dict(to_dict(cfg)) == cfg
-    assert train_config_from_dict({k: v for k, v in to_dict(TrainConfig()).items() if k not in ("fwm", "model_kind")}
-                                  ) == TrainConfig()      # config.json of older runs still loads
+    # config.json of runs written before the model kind became a tag of `model` still loads
+    old = {k: v for k, v in to_dict(TrainConfig()).items()}
+    old["model"] = {k: v for k, v in old["model"].items() if k != "kind"}
+    assert train_config_from_dict(dict(old, model_kind="cswm", fwm=to_dict(FWMConfig()))) == TrainConfig()
+    fwm_old = dict(old, model_kind="fwm", fwm={k: v for k, v in to_dict(cfg.model).items() if k != "kind"})
+    assert train_config_from_dict(fwm_old) == cfg
+    assert train_config_from_dict(old) == TrainConfig()
     with pytest.raises(ActionbindError, match="fwm.layers"):
         FWMConfig(layers=0)
     with pytest.raises(ActionbindError, match="fwm.binding"):
         FWMConfig(binding="hard")
-    with pytest.raises(ActionbindError, match="model_kind"):
-        TrainConfig(model_kind="x")
+    with pytest.raises(ActionbindError, match="unknown model kind"):
+        train_config_from_dict(dict(old, model={"kind": "x"}))
 
 
 def test_fast_encoder_equals_plain_conv_stack(tol=1e-4):
@@ -145,9 +151,10 @@ def test_fast_encoder_equals_plain_conv_stack(tol=1e-4):
     out = []
     for ref in (False, True):
         m.zero_grad()
-        loss, _ = contrastive_loss(m, obs, a, nxt, torch.tensor([1, 2, 3, 0]), mode="slot_mean", reference=ref)
+        set_kernels(m, "reference" if ref else "eager")
+        loss, _ = contrastive_loss(m, obs, a, nxt, torch.tensor([1, 2, 3, 0]), mode="slot_mean")
         loss.backward()
-        out.append((m.encode(obs, reference=ref).detach(), loss.detach(),
+        out.append((m.encode(obs).detach(), loss.detach(),
                     {n: p.grad.clone() for n, p in m.named_parameters() if p.grad is not None}))
     (z0, l0, g0), (z1, l1, g1) = out
     torch.testing.assert_close(z0, z1, rtol=tol, atol=tol)

@@ -3,6 +3,7 @@ import torch
 
 from actionbind.config import ModelConfig
 from actionbind.models.encoders import Encoder
+from actionbind.models.kernels import set_kernels
 from actionbind.models.loss import contrastive_loss, energy_norm
 from actionbind.models.world_model import WorldModel
 from actionbind.precision import autocast
@@ -69,7 +70,8 @@ def test_fast_path_equals_reference_loss_and_gradients(binding, B):
         out = []
         for ref in (False, True):
             m.zero_grad()
-            loss, _ = contrastive_loss(m, obs, a, nxt, perm, reference=ref)
+            set_kernels(m, "reference" if ref else "eager")
+            loss, _ = contrastive_loss(m, obs, a, nxt, perm)
             loss.backward()
             out.append((loss.detach(), {n: p.grad.clone() for n, p in m.named_parameters() if p.grad is not None}))
         (l0, g0), (l1, g1) = out
@@ -90,7 +92,7 @@ def test_hard_expectation_equals_explicit_loop_over_slot_choices():
     for mslot in range(K):          # action to slot m only, one full GNN pass per choice
         rows = torch.zeros(len(z), K, 14, dtype=torch.float64)
         rows[:, mslot] = a
-        pred = z + m.gnn(z, rows)
+        pred = z + m.gnn.reference(z, rows)
         expected += alpha[:, mslot] * energy_norm(0.5) * (pred - z_next).pow(2).sum(-1).mean(-1)
     got = m.positive_energy(z, a, z_next, energy_norm(0.5))
     torch.testing.assert_close(got, expected, rtol=1e-10, atol=1e-12)
@@ -166,9 +168,11 @@ def test_uint8_frames_encode_like_float_frames(encoder):
     m, cfg = make("hard", encoder=encoder)
     g = torch.Generator().manual_seed(3)
     frames = torch.randint(0, 256, (6, 3, 50, 50), generator=g, dtype=torch.uint8)
-    for ref in (False, True):
-        want = m.encode(frames.float() / 255, reference=ref)
-        torch.testing.assert_close(m.encode(frames, reference=ref), want, rtol=1e-5, atol=1e-6)
+    for mode in ("eager", "reference"):
+        set_kernels(m, mode)
+        want = m.encode(frames.float() / 255)
+        torch.testing.assert_close(m.encode(frames), want, rtol=1e-5, atol=1e-6)
+    set_kernels(m, "eager")
     with torch.autocast("cpu", torch.bfloat16):
         got, want = m.encode(frames), m.encode(frames.float() / 255)
     assert got.dtype == torch.float32

@@ -2,6 +2,7 @@
 
 :func:`collect` runs the collection a collect config describes (grid worlds, Atari, pick and place), and
 :func:`outputs` names the files it writes; the heavy simulators are imported only when used.
+:func:`training_set` loads the training transitions a training config names, for its model kind.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ def collect(cfg: Any) -> dict:
                              seeds=tuple(cfg.seeds), eps=cfg.eps, policy=warmstart_policy(cfg.game, cfg.policy),
                              workers=cfg.workers)
     if isinstance(cfg, PickPlaceCollectConfig):
-        from actionbind.data.pickplace import collect_pickplace_demos, collect_pickplace_train
+        from actionbind.data.pickplace.collect import collect_pickplace_demos, collect_pickplace_train
 
         if cfg.kind == "train":
             return collect_pickplace_train(cfg.out, cfg.transitions, cfg.seed, workers=cfg.workers)
@@ -41,3 +42,17 @@ def collect(cfg: Any) -> dict:
 
     return collect_gridworld(cfg.env_id, cfg.out, cfg.episodes, cfg.seed, legacy=cfg.legacy,
                              renderer=cfg.renderer, workers=cfg.workers)
+
+
+def training_set(cfg: Any, device: Any = "cpu"):
+    """The training transitions of a TrainConfig for its model kind (:data:`TRAINING_SETS`), checked against
+    the model config: ``len(data)`` samples and ``data.batch(idx) -> (obs, action, next_obs)``."""
+    import importlib
+
+    module, name = TRAINING_SETS[cfg.model.kind].rsplit(".", 1)
+    return getattr(importlib.import_module(module), name).for_training(cfg, device)
+
+
+TRAINING_SETS = {"cswm": "actionbind.data.datasets.TransitionSet",
+                 "fwm": "actionbind.data.pickplace.datasets.PickPlaceTransitions"}
+"""Model kind -> the dataset class it trains on (imported when used: pick and place needs its extra)."""

@@ -1,8 +1,8 @@
 """Warm-started Atari datasets (Pong, Space Invaders): collection loop, discard rules, split de-overlap.
 
-Spec: ``/work/shared/spec/atari.md`` §2 (episode generation), §4 (frame bookkeeping and storage) and §8.
+Protocol: ``docs/protocol.md`` §A2 (episode generation), §A4 (frame bookkeeping and storage) and §A8.
 
-One episode (spec §2):
+One episode (protocol §A2):
     1. ``reset()``; burn-in length ``b = rng.integers(lo, hi)``: Pong 58..99, Space Invaders 50..299.
     2. ``b`` burn-in steps with the epsilon-greedy warm-start policy (eps = 0.5). Only the last two
        screens are kept.
@@ -31,13 +31,10 @@ that calls the collector with ``workers > 1`` must guard its entry point with
 
 from __future__ import annotations
 
-import itertools
-import multiprocessing as mp
+import functools
 import time
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -45,13 +42,14 @@ from typing import Any
 import numpy as np
 
 from actionbind.data.hdf5 import EpisodeWriter
+from actionbind.data.pool import ordered_chunks
 from actionbind.envs.atari import (
     NUM_ACTIONS, EpsilonGreedy, WarmStartPolicy, get_game, make_atari_env, preprocess_frame, warmstart_policy,
 )
 from actionbind.errors import ActionbindError
 
-STEPS = 10                    # recorded steps per episode (spec §2)
-FRAME_STACK = 2               # obs = [previous, current] RGB frames (spec §4)
+STEPS = 10                    # recorded steps per episode (protocol §A2)
+FRAME_STACK = 2               # obs = [previous, current] RGB frames (protocol §A4)
 FRAME_ORDER = "prev,cur"
 CHUNK_SIZE = 16               # attempts per rng chunk; part of the dataset's identity, recorded in attrs
 SPLIT_SEEDS = {"train": 1, "valid": 2, "test": 3}
@@ -69,7 +67,7 @@ class AtariEpisode:
 
 
 def discard_reason(game: str, phase: str, reward: float, lives: int, terminated: bool, truncated: bool) -> str | None:
-    """Why an episode must be dropped after one step, or None to go on (spec §2, step 4).
+    """Why an episode must be dropped after one step, or None to go on (protocol §A2, step 4).
 
     Args:
         game: "pong" or "spaceinvaders".
@@ -94,12 +92,12 @@ def discard_reason(game: str, phase: str, reward: float, lives: int, terminated:
 
 
 def collect_episode(env, game: str, policy: WarmStartPolicy, rng: np.random.Generator) -> AtariEpisode | str:
-    """Play one warm-started episode (spec §2) and return it, or the discard reason.
+    """Play one warm-started episode (protocol §A2) and return it, or the discard reason.
 
     Args:
         env: an env from :func:`~actionbind.envs.atari.make_atari_env` (wrappers allowed).
         game: its game name.
-        policy: the burn-in policy, used as is (wrap it in ``EpsilonGreedy`` for the spec's eps = 0.5).
+        policy: the burn-in policy, used as is (wrap it in ``EpsilonGreedy`` for the protocol's eps = 0.5, §A2).
         rng: the generator for every random choice (burn-in length, policy, recorded actions).
     """
     spec = get_game(game)
@@ -151,7 +149,7 @@ _WORKER: dict[str, Any] = {}
 
 def _init_worker(game: str, seed: int, policy: WarmStartPolicy) -> None:
     env = make_atari_env(game)
-    env.reset(seed=int(seed))  # emulator is seed-independent; the seed is passed for form (spec §1)
+    env.reset(seed=int(seed))  # emulator is seed-independent; the seed is passed for form (protocol §A1)
     _WORKER.update(env=env, game=game, policy=policy)
 
 
@@ -161,39 +159,21 @@ def _worker_chunk(seed: int, chunk: int, chunk_size: int) -> list[AtariEpisode |
 
 def _iter_chunks(game: str, policy: WarmStartPolicy, seed: int, chunk_size: int,
                  workers: int) -> Iterator[Iterable[AtariEpisode | str]]:
-    """Chunk results in index order 0, 1, 2, ... until the consumer stops.
+    """Chunk results in index order 0, 1, 2, ... until the consumer stops (:func:`ordered_chunks`).
 
-    In-process (``workers == 1``) a chunk is a lazy iterator, so no attempt past the last one needed is
-    played; with workers, whole chunks come back as lists.
+    In-process (``workers == 1``) a chunk is a lazy iterator over one env, so no attempt past the last one
+    needed is played; with workers, whole chunks come back as lists.
     """
     if workers == 1:
         env = make_atari_env(game)
         env.reset(seed=int(seed))
         try:
-            for chunk in itertools.count():
-                yield iter_chunk(env, game, policy, seed, chunk, chunk_size)
+            yield from ordered_chunks(None, 1, local=lambda c: iter_chunk(env, game, policy, seed, c, chunk_size))
         finally:
             env.close()
         return
-    # A bounded window of chunks in flight: enough to keep every worker busy, little wasted at the end.
-    ctx = mp.get_context("spawn")  # no fork of a parent holding an open HDF5 file or emulator
-    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                             initargs=(game, seed, policy)) as pool:
-        window = deque(pool.submit(_worker_chunk, seed, c, chunk_size) for c in range(2 * workers))
-        following = itertools.count(2 * workers)
-        try:
-            while True:
-                try:
-                    result = window.popleft().result()
-                except BrokenProcessPool as e:
-                    raise ActionbindError(
-                        f"an Atari collection worker died ({e}); with workers > 1 the calling script must guard "
-                        "its entry point with `if __name__ == '__main__':` (workers are spawned)") from e
-                window.append(pool.submit(_worker_chunk, seed, next(following), chunk_size))
-                yield result
-        finally:
-            for fut in window:
-                fut.cancel()
+    yield from ordered_chunks(functools.partial(_worker_chunk, seed, chunk_size=chunk_size), workers,
+                              initializer=_init_worker, initargs=(game, seed, policy), what="Atari collection")
 
 
 def _ram_keys(rams: Iterable | np.ndarray | None) -> set[bytes]:
@@ -224,17 +204,17 @@ def collect_atari_split(game: str, split: str, out_path: str | Path, episodes: i
                         exclude_start_rams: Iterable | np.ndarray | None = None, workers: int = 1,
                         progress: bool = True, *, chunk_size: int = CHUNK_SIZE,
                         max_attempts: int | None = None) -> dict[str, Any]:
-    """Collect one warm-started split of ``game`` into ``out_path`` (spec §2, §4).
+    """Collect one warm-started split of ``game`` into ``out_path`` (protocol §A2, §A4).
 
     Args:
         game: "pong" or "spaceinvaders".
         split: a label recorded in the metadata ("train", "valid", "test").
         out_path: the HDF5 file; written to ``<out_path>.partial`` and renamed when complete.
         episodes: accepted episodes to store.
-        seed: the split's seed (spec: train 1, valid 2, test 3).
+        seed: the split's seed (the protocol: train 1, valid 2, test 3).
         policy: the burn-in policy before epsilon-greedy wrapping; default the game's scripted policy
             (:class:`~actionbind.envs.atari.PongTracker` or :class:`~actionbind.envs.atari.SpaceInvadersSweeper`).
-        eps: probability of a uniformly random burn-in action (spec: 0.5; 0 uses ``policy`` alone).
+        eps: probability of a uniformly random burn-in action (the protocol: 0.5; 0 uses ``policy`` alone).
         exclude_start_rams: start RAMs (uint8 [N, 128] or 128-byte ``bytes``) of earlier splits; an
             episode whose ``ram[0]`` is among them is skipped and counted in ``skipped_overlap``.
         workers: processes; the file does not depend on it.
@@ -267,7 +247,7 @@ def collect_atari_split(game: str, split: str, out_path: str | Path, episodes: i
         "resize": "PIL LANCZOS 50x50", "warmstart": description["kind"], "warmstart_policy": description,
         "eps": float(eps), "burnin_range": list(spec.burnin), "burnin_storage": "burnin[e, :] = b, repeated",
         "recorded_policy": "uniform_random", "chunk_size": chunk_size, "rng": RNG_SCHEME,
-        "deoverlap_start_rams": len(exclude), "spec": "atari.md §2-4",
+        "deoverlap_start_rams": len(exclude), "protocol": "docs/protocol.md §A2-A4",
     }
     from tqdm import tqdm
 
@@ -329,7 +309,7 @@ def collect_atari_split(game: str, split: str, out_path: str | Path, episodes: i
 def collect_atari(game: str, out_dir: str | Path, train: int = 10000, valid: int = 1000, test: int = 1000,
                   seeds: tuple[int, int, int] = (1, 2, 3), workers: int = 1, policy: WarmStartPolicy | None = None,
                   eps: float = 0.5, progress: bool = True, *, chunk_size: int = CHUNK_SIZE) -> dict[str, dict]:
-    """Collect ``<out_dir>/<game>-{train,valid,test}.h5`` (spec §2 splits and de-overlap).
+    """Collect ``<out_dir>/<game>-{train,valid,test}.h5`` (protocol §A2 splits and de-overlap).
 
     Valid skips episodes whose start RAM equals a train start RAM; test skips those of train and valid.
     A split of size 0 is not written. Returns the stats of each split by name.

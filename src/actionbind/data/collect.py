@@ -7,7 +7,7 @@ carried across episodes, one action RNG), which forces a single process.
 
 from __future__ import annotations
 
-import multiprocessing as mp
+import functools
 import time
 from pathlib import Path
 
@@ -17,6 +17,7 @@ from tqdm import tqdm
 
 from actionbind.envs import GRIDWORLD_IDS  # importing registers the env ids
 from actionbind.data.hdf5 import EpisodeWriter
+from actionbind.data.pool import ordered_chunks
 from actionbind.envs.gridworld import NUM_OBJECTS
 from actionbind.errors import ActionbindError
 
@@ -45,9 +46,9 @@ def _episode(env: gym.Env, steps: int, action_rng, legacy: bool, seed: int | Non
     return np.stack(frames), actions, np.stack(positions).astype(np.int8)
 
 
-def _chunk(args):
-    """Worker: episodes [start, stop) of a default-mode collection."""
-    env_id, kwargs, steps, seed, start, stop = args
+def _chunk(env_id: str, kwargs: dict, steps: int, seed: int, episodes: int, c: int):
+    """Worker: episodes [c * CHUNK, (c + 1) * CHUNK) of a default-mode collection."""
+    start, stop = c * CHUNK, min(episodes, (c + 1) * CHUNK)
     env = _make(env_id, **kwargs)
     out = []
     for e in range(start, stop):
@@ -83,17 +84,10 @@ def collect_gridworld(env_id: str, out: str | Path, episodes: int, seed: int, *,
                 writer.append(f, a, positions=p)
                 bar.update(1)
         else:
-            tasks = [(env_id, kwargs, steps, seed, s, min(episodes, s + CHUNK)) for s in range(0, episodes, CHUNK)]
-            if workers > 1:
-                with mp.get_context("spawn").Pool(workers) as pool:
-                    for f, a, p in pool.imap(_chunk, tasks):
-                        writer.append(f, a, positions=p)
-                        bar.update(len(a))
-            else:
-                for task in tasks:
-                    f, a, p = _chunk(task)
-                    writer.append(f, a, positions=p)
-                    bar.update(len(a))
+            run = functools.partial(_chunk, env_id, kwargs, steps, seed, episodes)
+            for f, a, p in ordered_chunks(run, workers, count=-(-episodes // CHUNK), what="grid-world collection"):
+                writer.append(f, a, positions=p)
+                bar.update(len(a))
     bar.close()
     dt = time.perf_counter() - t0
     return {"path": str(out), "env_id": env_id, "episodes": episodes, "steps": steps, "seed": seed,

@@ -9,9 +9,21 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from actionbind.data.hdf5 import Episodes
+from actionbind.data.hdf5 import Episodes, load_episodes
 from actionbind.envs.gridworld import NUM_OBJECTS, position_action
 from actionbind.errors import ActionbindError
+
+
+def check_fits(model_cfg, channels: int, action_dim: int, image_size: int, encoding: str, source: str) -> None:
+    """Raise a one-line error when observations or actions of ``source`` do not fit the model config."""
+    if channels != model_cfg.in_channels:
+        raise ActionbindError(f"{source}: observations have {channels} channels but model.in_channels is "
+                              f"{model_cfg.in_channels}")
+    if action_dim != model_cfg.action_dim:
+        raise ActionbindError(f"{source}: actions encoded as {encoding!r} have {action_dim} dims but "
+                              f"model.action_dim is {model_cfg.action_dim}")
+    if image_size != model_cfg.image_size:
+        raise ActionbindError(f"{source}: frames are {image_size} px but model.image_size is {model_cfg.image_size}")
 
 
 def num_actions(ep: Episodes) -> int:
@@ -68,7 +80,13 @@ class FrameStore:
 
 
 class TransitionSet:
-    """Training samples (obs_t, action_t, obs_t+1) over every step t of every episode."""
+    """Training samples (obs_t, action_t, obs_t+1) over every step t of every episode.
+
+    Args:
+        ep: the episodes, as loaded.
+        action_encoding: ``position`` or ``onehot`` (see :func:`encode_actions`).
+        device: where frames and actions live.
+    """
 
     def __init__(self, ep: Episodes, action_encoding: str, device: str | torch.device = "cpu"):
         self.store = FrameStore(ep, device)
@@ -80,13 +98,23 @@ class TransitionSet:
         self.action_dim = acts.shape[-1]
         self.channels = ep.channels
 
+    @classmethod
+    def for_training(cls, cfg, device: str | torch.device = "cpu") -> "TransitionSet":
+        """The training transitions of a TrainConfig, checked against its model config."""
+        ep = load_episodes(cfg.train_data, cfg.max_train_episodes or None)
+        data = cls(ep, cfg.action_encoding, device)
+        check_fits(cfg.model, data.channels, data.action_dim, ep.frames.shape[-2], cfg.action_encoding,
+                   cfg.train_data)
+        return data
+
     def __len__(self) -> int:
         return len(self.actions)
 
-    def batch(self, idx: torch.Tensor, raw: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(obs_t, action_t, obs_t+1) of samples [B]; ``raw``: observations as uint8 (see FrameStore.obs)."""
+    def batch(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Model inputs (obs_t, action_t, obs_t+1) of samples [B]: observations uint8 [B, C, H, W], which the
+        encoders take as they are (converting them in their first layer), actions float [B, A]."""
         f = self.base[idx]
-        return self.store.obs(f, raw), self.actions[idx], self.store.obs(f + 1, raw)
+        return self.store.obs(f, raw=True), self.actions[idx], self.store.obs(f + 1, raw=True)
 
 
 class PathSet:

@@ -54,10 +54,65 @@ def library_versions() -> dict[str, str]:
     return out
 
 
-class EpisodeWriter:
-    """Append episodes to ``<path>.partial``; ``close()`` renames the file into place.
+class PartialFile:
+    """An HDF5 file written as ``<path>.partial`` and renamed into place by :meth:`close`, the base of every
+    dataset writer. Used as a context manager: on an exception the partial file is removed and ``path`` is
+    untouched."""
 
-    Used as a context manager: on an exception the partial file is removed and ``path`` is untouched.
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.tmp = self.path.with_name(self.path.name + ".partial")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = h5py.File(self.tmp, "w")
+
+    def set_attrs(self, **attrs: Any) -> None:
+        """File attributes; dicts, lists and tuples are stored as JSON (read back by :func:`decode_attr`)."""
+        for k, v in attrs.items():
+            self._file.attrs[k] = json.dumps(v) if isinstance(v, (dict, list, tuple)) else v
+
+    def read(self, name: str) -> np.ndarray:
+        """What has been written of dataset ``name`` so far."""
+        return self._file[name][()]
+
+    def _grow(self, name: str, start: int, arr: np.ndarray) -> None:
+        ds = self._file[name]
+        ds.resize(start + len(arr), axis=0)
+        ds[start:] = arr
+
+    def close(self, **final_attrs: Any) -> Path:
+        """Finish the file (with ``final_attrs``) and move it into place."""
+        self.set_attrs(**final_attrs)
+        self._file.close()
+        os.replace(self.tmp, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        try:
+            self._file.close()
+        finally:
+            self.tmp.unlink(missing_ok=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+class EpisodeWriter(PartialFile):
+    """Append episodes of fixed length to a dataset file (the format above).
+
+    Args:
+        path: the final file; it appears only when the writer closes without an error.
+        env_id, seed, steps: the collection's env id, seed and steps per episode (stored as attributes).
+        frame_shape: shape of one stored frame; frame_layout: ``HWC`` or ``CHW``.
+        frame_stack: frames per observation (episodes store ``steps + frame_stack`` frames).
+        extras: per-observation arrays beside the frames, ``name -> (shape, dtype)`` (stored [E, T+1, *shape]).
+        state_id: which extra identifies the state (for dedup), or "".
+        attrs: further file attributes; expected_episodes: a hint for the chunk size.
     """
 
     def __init__(self, path: str | os.PathLike, *, env_id: str, seed: int, steps: int,
@@ -66,12 +121,9 @@ class EpisodeWriter:
                  state_id: str = "", attrs: dict[str, Any] | None = None, expected_episodes: int = 0):
         if frame_layout not in ("HWC", "CHW"):
             raise ActionbindError(f"frame_layout must be 'HWC' or 'CHW', got {frame_layout!r}")
-        self.path = Path(path)
-        self.tmp = self.path.with_name(self.path.name + ".partial")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        super().__init__(path)
         self.steps = steps
         self.count = 0
-        self._file = h5py.File(self.tmp, "w")
         f = self._file
         chunk = max(1, min(16, expected_episodes or 16))
         nframes = steps + frame_stack
@@ -87,11 +139,9 @@ class EpisodeWriter:
             "format": FORMAT, "format_version": FORMAT_VERSION, "env_id": env_id, "seed": int(seed),
             "steps": int(steps), "frame_stack": int(frame_stack), "frame_layout": frame_layout,
             "state_id": state_id, "actionbind_version": __version__,
-            "versions": json.dumps(library_versions()), "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "versions": library_versions(), "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         }
-        meta.update(attrs or {})
-        for k, v in meta.items():
-            f.attrs[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
+        self.set_attrs(**meta, **(attrs or {}))
 
     def append(self, frames: np.ndarray, actions: np.ndarray, **extras: np.ndarray) -> None:
         """Append a block of ``n`` episodes (leading axis ``n``) or a single episode (no leading axis)."""
@@ -106,36 +156,11 @@ class EpisodeWriter:
         if set(extras) != set(self._extras):
             raise ActionbindError(f"episode extras {sorted(extras)} do not match the declared {sorted(self._extras)}")
         for name, arr in [("frames", frames), ("actions", actions), *extras.items()]:
-            ds = f[name]
-            ds.resize(self.count + n, axis=0)
-            ds[self.count:self.count + n] = arr
+            self._grow(name, self.count, arr)
         self.count += n
 
-    def set_attrs(self, **attrs: Any) -> None:
-        for k, v in attrs.items():
-            self._file.attrs[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
-
-    def close(self) -> Path:
-        """Finish the file and move it into place."""
-        self._file.attrs["episodes"] = self.count
-        self._file.close()
-        os.replace(self.tmp, self.path)
-        return self.path
-
-    def abort(self) -> None:
-        try:
-            self._file.close()
-        finally:
-            self.tmp.unlink(missing_ok=True)
-
-    def __enter__(self) -> "EpisodeWriter":
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
+    def close(self, **final_attrs: Any) -> Path:
+        return super().close(episodes=self.count, **final_attrs)
 
 
 @dataclass
@@ -185,12 +210,6 @@ def decode_attr(v: Any) -> Any:
     if isinstance(v, np.generic):
         return v.item()
     return v
-
-
-def read_attrs(path: str | os.PathLike) -> dict[str, Any]:
-    """The attributes of a dataset file, validated to be an actionbind dataset."""
-    with open_dataset(path) as f:
-        return {k: decode_attr(v) for k, v in f.attrs.items()}
 
 
 def open_dataset(path: str | os.PathLike, fmt: str = FORMAT, required: tuple[str, ...] | None = None,

@@ -4,6 +4,10 @@
 |---|---|---|
 | ``actionbind/ShapesTrain-v0`` / ``actionbind/ShapesEval-v0`` | 2D Shapes | 100 / 10 steps |
 | ``actionbind/CubesTrain-v0`` / ``actionbind/CubesEval-v0`` | 3D Cubes | 100 / 10 steps |
+| ``actionbind/PickPlace-v0`` (kwarg ``task``) | UR5 pick and place, six cubes | at most 20 actions |
+
+Every env renders only when made with ``render_mode="rgb_array"`` (Gymnasium's convention; observations are
+images either way).
 """
 
 from gymnasium.envs.registration import register, registry
@@ -24,4 +28,4 @@ for _id, (_render, _steps) in GRIDWORLD_IDS.items():
 # one of "tower" (training), "wall", "stairs", "two-towers", "three-towers".
 if "actionbind/PickPlace-v0" not in registry:
     register(id="actionbind/PickPlace-v0", entry_point="actionbind.envs.pickplace.env:PickPlaceEnv",
-             kwargs={"task": "tower"})
+             kwargs={"task": "tower"}, max_episode_steps=20)    # the env's own default of max_actions

@@ -1,6 +1,6 @@
 """Atari Pong and Space Invaders: deterministic ALE envs, frame preprocessing and warm-start policies.
 
-Spec: ``/work/shared/spec/atari.md`` §1 (environment), §3 (warm-start policy) and §4 (preprocessing).
+Protocol: ``docs/protocol.md`` §A1 (environment), §A3 (warm-start policy) and §A4 (preprocessing).
 
 Description
     The paper's Atari data (Biza et al. 2021, NS §4.3) come from gym 0.12 ``PongDeterministic-v4`` and
@@ -22,7 +22,7 @@ Starting State
     The ROM's power-on state; identical for every seed.
 
 Warm-start policies
-    Objects with ``reset(rng)``, ``act(frame, ram, rng) -> int`` and ``describe() -> dict`` (spec §3).
+    Objects with ``reset(rng)``, ``act(frame, ram, rng) -> int`` and ``describe() -> dict`` (protocol §A3).
     The original A3C agent's weights were never published, so the defaults are scripted RAM policies
     (:class:`PongTracker`, :class:`SpaceInvadersSweeper`), used epsilon-greedily through
     :class:`EpsilonGreedy`. A trained agent can be plugged in with the same three methods.
@@ -44,13 +44,13 @@ from actionbind.errors import ActionbindError
 
 NUM_ACTIONS = 6
 ACTION_MEANINGS = ("NOOP", "FIRE", "RIGHT", "LEFT", "RIGHTFIRE", "LEFTFIRE")
-FRAME_SIZE = 50          # stored frames are FRAME_SIZE x FRAME_SIZE (spec §4)
+FRAME_SIZE = 50          # stored frames are FRAME_SIZE x FRAME_SIZE (protocol §A4)
 SCREEN_SHAPE = (210, 160, 3)
 
 
 @dataclass(frozen=True)
 class AtariGame:
-    """The fixed settings of one game (spec §1, §2 and §4)."""
+    """The fixed settings of one game (protocol §A1, §A2 and §A4)."""
 
     name: str
     env_id: str
@@ -76,7 +76,7 @@ def get_game(game: str) -> AtariGame:
 
 
 def make_atari_env(game: str, render_mode: str | None = None):
-    """Build the deterministic Gymnasium env of ``game`` (spec §1).
+    """Build the deterministic Gymnasium env of ``game`` (protocol §A1).
 
     Args:
         game: "pong" or "spaceinvaders".
@@ -102,7 +102,7 @@ def make_atari_env(game: str, render_mode: str | None = None):
 
 
 def preprocess_frame(frame: np.ndarray, game: str) -> np.ndarray:
-    """Crop rows, resize to 50x50 with Pillow's Lanczos filter, move channels first (spec §4).
+    """Crop rows, resize to 50x50 with Pillow's Lanczos filter, move channels first (protocol §A4).
 
     Args:
         frame: one RGB screen, uint8 [210, 160, 3].
@@ -122,7 +122,7 @@ def preprocess_frame(frame: np.ndarray, game: str) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------------------
-# Warm-start policies (spec §3)
+# Warm-start policies (protocol §A3)
 # ---------------------------------------------------------------------------------------------------------
 
 @runtime_checkable
@@ -157,7 +157,7 @@ class UniformRandom:
 
 
 class PongTracker:
-    """Move the right (green) paddle towards the ball's height, read from the RAM (spec §3).
+    """Move the right (green) paddle towards the ball's height, read from the RAM (protocol §A3).
 
     ``d = RAM[51] - RAM[54] + offset`` is the paddle centre minus the ball centre in pixels. The policy
     plays RIGHT (up) if ``d > deadzone``, LEFT (down) if ``d < -deadzone``, NOOP otherwise, and NOOP while
@@ -190,7 +190,7 @@ class PongTracker:
 
 
 class SpaceInvadersSweeper:
-    """Sweep the cannon between two walls while firing (spec §3).
+    """Sweep the cannon between two walls while firing (protocol §A3).
 
     The direction starts at +1 each episode, flips to -1 when ``RAM[28] >= right`` and back to +1 when
     ``RAM[28] <= left``; the action is RIGHTFIRE (4) for +1 and LEFTFIRE (5) for -1. At eps = 0 it
@@ -221,7 +221,7 @@ class SpaceInvadersSweeper:
 
 
 class EpsilonGreedy:
-    """With probability ``eps`` a uniformly random action, otherwise the wrapped policy's (spec §2, step 2).
+    """With probability ``eps`` a uniformly random action, otherwise the wrapped policy's (protocol §A2, step 2).
 
     The wrapped policy is queried on every step, also when its action is replaced, so that a stateful
     policy (e.g. a recurrent agent) sees every frame. Random draws per step: the policy's own, then one

@@ -2,13 +2,13 @@
 
 The Cubes frames of Biza et al. (2022), "Binding Actions to Objects in World Models" (the 3D block-pushing world
 of C-SWM), are matplotlib ``voxels`` renders squeezed to 50 x 50 by Pillow. The recipe, its golden checksums and
-its version caveats are in ``shared/spec/gridworlds.md`` (sections 4 and 6).
+its version caveats are in ``docs/protocol.md`` (§G4, §G9).
 
 :func:`render_cubes_reference` follows the recipe literally, one matplotlib 3D render per frame (about 11 ms
 with the figure reused, about 22 ms with a new figure per frame). Matplotlib 3.7 and 3.8 reproduce the paper's
 matplotlib 3.5.1 frames bit for bit. From 3.9 on, ``voxels`` autoscales z to the filled layer only, so the cubes
-become tall pillars, and the pane and axis-line geometry moves too; a warning is issued there, and the package
-pins ``matplotlib>=3.7,<3.9``.
+become tall pillars, and the pane and axis-line geometry moves too; a warning is issued there, and the ``cubes``
+extra (``pip install -e ".[cubes]"``) pins ``matplotlib>=3.7,<3.9``.
 
 :class:`FastCubesRenderer` replays that render with numpy, in under 1 ms per frame. ``voxels`` autoscales to
 the full 5 x 5 x 5 grid whatever is filled, so the projection never depends on the state, and every drawing
@@ -46,14 +46,14 @@ import warnings
 import numpy as np
 
 GRID = 5
-CUBE_COLOURS = ("purple", "green", "orange", "blue", "brown")  # face colour by object index (spec section 4)
+CUBE_COLOURS = ("purple", "green", "orange", "blue", "brown")  # face colour by object index (docs/protocol.md §G4)
 CROP = (slice(215, 455), slice(80, 570))  # rows and cols of the 640 x 480 canvas
 CROP_H, CROP_W = 240, 490
 OUT = 50
 _PREC = 22  # fractional bits of Pillow's 8-bit resampling weights
 # side faces as (axis, high side) -> offset of the neighbour cell that would share them; bit b = b-th entry
 _SIDES = {(0, 0): (-1, 0), (0, 1): (1, 0), (1, 0): (0, -1), (1, 1): (0, 1)}
-_GOLDEN_STATE = ((3, 4), (0, 1), (3, 0), (4, 4), (1, 2))  # seed 1, episode 0, frame 0 (spec section 6)
+_GOLDEN_STATE = ((3, 4), (0, 1), (3, 0), (4, 4), (1, 2))  # seed 1, episode 0, frame 0 (docs/protocol.md §G6)
 
 
 def _check_positions(positions) -> np.ndarray:
@@ -75,7 +75,7 @@ def _new_scene(transparent: bool = False):
 
     if not (3, 7) <= tuple(int(v) for v in matplotlib.__version__.split(".")[:2]) < (3, 9):
         warnings.warn(f"matplotlib {matplotlib.__version__}: the paper's Cubes frames are reproduced only by "
-                      "matplotlib 3.7-3.8 (spec gridworlds.md section 4)", RuntimeWarning, stacklevel=3)
+                      "matplotlib 3.7-3.8 (docs/protocol.md §G4)", RuntimeWarning, stacklevel=3)
     fig = Figure()  # default 6.4 x 4.8 in at 100 dpi: 640 x 480
     FigureCanvasAgg(fig)
     ax = fig.add_axes([0, 0, 1, 1], projection="3d")
@@ -133,11 +133,11 @@ _REFERENCE: _Reference | None = None
 
 
 def render_cubes_reference(positions) -> np.ndarray:
-    """A Cubes frame by the matplotlib recipe of spec section 4 (Agg, 640 x 480, crop, Pillow LANCZOS).
+    """A Cubes frame by the matplotlib recipe of docs/protocol.md §G4 (Agg, 640 x 480, crop, Pillow LANCZOS).
 
     ``positions``: int array [K, 2] of [row, col]; row is the plot's x axis, col its y axis, layer z = 0, and
     object i is coloured ``CUBE_COLOURS[i]``. Returns uint8 (50, 50, 3), HWC: the LANCZOS output itself, i.e.
-    the spec's float frame times 255.
+    the recipe's float frame times 255.
     """
     from PIL import Image
 

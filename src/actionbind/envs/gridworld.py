@@ -1,5 +1,5 @@
 """2D Shapes and 3D Cubes: the block-pushing grid worlds of C-SWM (Kipf et al., 2020) used in Table 1 of
-Biza et al. (2022). Behaviour follows ``shared/spec/gridworlds.md``.
+Biza et al. (2022). Behaviour follows ``docs/protocol.md`` §G1-G9.
 
 ## Description
 Five objects live on distinct cells of a 5 x 5 grid. An action pushes one object one cell up, right, down or
@@ -9,8 +9,8 @@ the ``TimeLimit`` of the registered ids (100 steps for ``*Train``, 10 for ``*Eva
 
 ## Action Space
 ``Discrete(20)``: ``obj = a // 4`` and ``dir = a % 4`` with offsets up (-1, 0), right (0, +1), down (+1, 0),
-left (0, -1). Two model-side encodings are provided: :func:`indexed_action` (object-indexed, C-SWM) and
-:func:`position_action` (the paper's 14-dim vector built from the moved object's pre-move cell).
+left (0, -1). Models see either the one-hot of ``a`` (20 dims; viewed as [K, 4] it is C-SWM's object-indexed
+action) or :func:`position_action` (the paper's 14-dim vector built from the moved object's pre-move cell).
 
 ## Observation Space
 ``Box(0, 255, (50, 50, 3), uint8)``, HWC. Shapes: numpy stencils reproducing scikit-image >= 0.18
@@ -45,7 +45,7 @@ CELL = 10
 IMAGE = GRID * CELL
 OFFSETS = np.array([[-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.int64)  # up, right, down, left
 
-# Set1(i / 9) for i = 0..4, exact on the 0-255 scale (spec §3).
+# Set1(i / 9) for i = 0..4, exact on the 0-255 scale (protocol §G3).
 SHAPES_RGB = np.array([[228, 26, 28], [55, 126, 184], [77, 175, 74], [152, 78, 163], [255, 127, 0]],
                       dtype=np.uint8)
 
@@ -74,14 +74,6 @@ def render_shapes(positions: np.ndarray) -> np.ndarray:
     return img
 
 
-def indexed_action(action: int | np.ndarray, num_objects: int = NUM_OBJECTS) -> np.ndarray:
-    """Object-indexed encoding: float32 [..., K, 4], slot ``a // 4`` holds ``one_hot(a % 4)``."""
-    a = np.asarray(action, dtype=np.int64)
-    out = np.zeros(a.shape + (num_objects * 4,), dtype=np.float32)
-    np.put_along_axis(out, a[..., None], 1.0, axis=-1)
-    return out.reshape(a.shape + (num_objects, 4))
-
-
 def position_action(action: int | np.ndarray, positions: np.ndarray) -> np.ndarray:
     """The paper's 14-dim action: ``[one_hot(row) | one_hot(col) | one_hot(dir)]`` of the moved object.
 
@@ -104,7 +96,9 @@ class GridWorld(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(self, render_type: str = "shapes", renderer: str = "fast", legacy: bool = False,
-                 render_mode: str | None = "rgb_array"):
+                 render_mode: str | None = None):
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if render_type not in ("shapes", "cubes"):
             raise ValueError(f"render_type must be 'shapes' or 'cubes', got {render_type!r}")
         if renderer not in ("fast", "reference"):
@@ -153,7 +147,8 @@ class GridWorld(gym.Env):
         return render_state(self.positions, self.render_type, self.renderer)
 
     def render(self):
-        return self._obs()
+        """The current frame [50, 50, 3] uint8 with ``render_mode="rgb_array"``; None without a render mode."""
+        return self._obs() if self.render_mode == "rgb_array" else None
 
 
 def render_state(positions: np.ndarray, render_type: str = "shapes", renderer: str = "fast") -> np.ndarray:

@@ -1,7 +1,7 @@
 """Slot correlation (Biza et al., 2022, §4): how much slots move together over the evaluation states.
 
 For every embedding dim d and slot pair i < j, Pearson's r between ``Z[:, i, d]`` and ``Z[:, j, d]`` across all
-M states; the score is the mean |r| over the D * K(K-1)/2 values (``shared/spec/cswm.md`` §12). 1 means the
+M states; the score is the mean |r| over the D * K(K-1)/2 values (``docs/protocol.md`` §C12). 1 means the
 slots are copies of one another (no factorisation); near 0 means independent slots. A constant slot dimension
 gives NaN, which is reported as such.
 """

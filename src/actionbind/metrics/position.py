@@ -1,4 +1,4 @@
-"""Block-position RMSE (FWM §IV-A; ``shared/spec/pickplace.md`` §9): probed positions against true ones.
+"""Block-position RMSE (FWM §IV-A; ``docs/protocol.md`` §P9): probed positions against true ones.
 
 ``per_coordinate`` (the headline) is ``sqrt(mean of squared errors over every coordinate)``; ``euclidean`` is
 ``sqrt(mean over objects of ||error||^2)``, sqrt(3) times larger for isotropic errors. A mask selects objects

@@ -5,8 +5,8 @@ scaled dot products, ``alpha = softmax_k(<key(z_k), query(a)> / sqrt(512))``. So
 value MLP on the action (slot k receives ``alpha_k * value(a)``); hard attention does not.
 
 The key MLP's last Linear is folded into the query: ``<W h_k + b, q> = <h_k, W^T q> + <b, q>``, one [B, Dk] x
-[Dk, H] product per sample instead of an H x Dk matmul over every slot (exact; ``reference=True`` computes the
-keys as written).
+[Dk, H] product per sample instead of an H x Dk matmul over every slot (exact; with ``kernels = "reference"`` the
+keys are computed as written).
 """
 
 from __future__ import annotations
@@ -16,11 +16,21 @@ import math
 import torch
 from torch import nn
 
-from actionbind.models import fused_mlp
-from actionbind.models.encoders import full_precision, mlp
+from actionbind.models.kernels import mlp as kmlp
+from actionbind.models.layers import full_precision, mlp
 
 
 class ActionAttention(nn.Module):
+    """Keys from slots, a query (and optionally a value) from the action.
+
+    Args:
+        embed_dim: D, the size of a slot embedding (the key MLP's input).
+        action_dim: size of the action vector (the query and value MLPs' input).
+        hidden: hidden width of the three MLPs.
+        key_dim: size of keys and queries (the logits are scaled by 1 / sqrt(key_dim)).
+        value_dim: output size of the value MLP; None builds no value MLP (hard attention).
+    """
+
     def __init__(self, embed_dim: int, action_dim: int, hidden: int = 512, key_dim: int = 512,
                  value_dim: int | None = 512):
         super().__init__()
@@ -29,12 +39,13 @@ class ActionAttention(nn.Module):
         self.value = mlp(action_dim, hidden, value_dim) if value_dim else None
         self.scale = 1.0 / math.sqrt(key_dim)
         self.kernels = "eager"
-        """``compiled``: large CPU training batches run the key MLP through :func:`fused_mlp.mlp_dot`."""
+        """``reference``: keys as written; ``compiled``: large CPU training batches run the key MLP through
+        :func:`.kernels.mlp.mlp_dot`."""
 
-    def weights(self, z: torch.Tensor, action: torch.Tensor, reference: bool = False) -> torch.Tensor:
+    def weights(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Attention over slots: z [B, K, D], action [B, A] -> alpha [B, K] fp32, rows sum to one."""
         q = self.query(action)                                  # [B, Dk]
-        if reference:
+        if self.kernels == "reference":
             k = self.key(z)                                     # [B, K, Dk]
             with torch.autocast(z.device.type, enabled=False):  # logits and weights in fp32
                 logits = torch.einsum("bkd,bd->bk", full_precision(k), full_precision(q)) * self.scale  # [B, K]
@@ -43,6 +54,6 @@ class ActionAttention(nn.Module):
         with torch.autocast(z.device.type, enabled=False):
             q_in = q @ last.weight.to(q.dtype)                  # [B, H]   W^T q, in the compute dtype
             q_bias = full_precision(q) @ last.bias              # [B]
-        logits = fused_mlp.mlp_dot(self.key, self.key[0](z), full_precision(q_in), self.kernels)  # [B, K] fp32
+        logits = kmlp.mlp_dot(self.key, self.key[0](z), full_precision(q_in), self.kernels)  # [B, K] fp32
         with torch.autocast(z.device.type, enabled=False):
             return torch.softmax((logits + q_bias[:, None].to(logits.dtype)) * self.scale, dim=-1)  # [B, K]

@@ -2,7 +2,7 @@
 
 An image [B, C, H, W] becomes K feature maps, one per slot (channel k is slot k's map, sigmoid output), and a
 shared MLP turns each flattened map into a D-dim slot embedding. Layer order is Conv -> BatchNorm -> activation
-everywhere (``shared/spec/cswm.md`` §1).
+everywhere.
 """
 
 from __future__ import annotations
@@ -11,14 +11,10 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from actionbind.models import fused, fused_mlp
+from actionbind.models import kernels
+from actionbind.models.kernels import edge, mlp as kmlp
+from actionbind.models.layers import mlp
 from actionbind.precision import compute_dtype
-
-
-def mlp(inp: int, hidden: int, out: int) -> nn.Sequential:
-    """The three-Linear block used throughout C-SWM: Linear-ReLU-Linear-LayerNorm-ReLU-Linear."""
-    return nn.Sequential(nn.Linear(inp, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.LayerNorm(hidden),
-                         nn.ReLU(), nn.Linear(hidden, out))
 
 
 def object_extractor(kind: str, in_channels: int, num_slots: int, hidden: int = 32) -> nn.Sequential:
@@ -56,14 +52,14 @@ class Encoder(nn.Module):
 
         self.patchify = kind == "small"  # stride == kernel: the first conv is a matmul over disjoint patches
         self.kernels = "eager"
-        """``compiled``: large CPU training batches gather patches with :func:`fused.patches` and run the object
-        MLP through :func:`fused_mlp.mlp_tail`."""
+        """``reference``: the plain Conv2d stack; ``compiled``: large CPU training batches gather patches with
+        :func:`.kernels.edge.patches` and run the object MLP through :func:`.kernels.mlp.mlp_tail`."""
 
-    def extract(self, obs: torch.Tensor, reference: bool = False) -> torch.Tensor:
+    def extract(self, obs: torch.Tensor) -> torch.Tensor:
         """Slot maps [B, K, h, w] of float obs in [0, 1] or uint8 obs in [0, 255]. The small encoder's first conv
         runs as a patch matmul (same maths as the Conv2d, but its backward is a plain matmul rather than a slow
         strided-conv kernel); uint8 patches are gathered as bytes and the 1/255 goes into the weight."""
-        if reference or not self.patchify:
+        if self.kernels == "reference" or not self.patchify:
             if obs.dtype == torch.uint8:
                 obs = obs.float().div_(255.0)
             return self.cnn(obs)
@@ -71,8 +67,8 @@ class Encoder(nn.Module):
         B, C, H, W = obs.shape
         k = conv.kernel_size[0]
         dtype = compute_dtype(obs, conv.weight.dtype)
-        if fused.use_compiled(self.kernels, obs, B, fused.MIN_PATCH_BATCH):
-            patches = fused.patches(obs, k, dtype)              # [B, h, w, C*k*k]
+        if kernels.use_compiled(self.kernels, obs, B, kernels.MIN_PATCH_BATCH):
+            patches = edge.patches(obs, k, dtype)               # [B, h, w, C*k*k]
         else:
             patches = obs.reshape(B, C, H // k, k, W // k, k).permute(0, 2, 4, 1, 3, 5)   # [B, h, w, C, k, k]
             if torch.is_autocast_enabled(obs.device.type) or obs.dtype == torch.uint8:   # gather and cast in one copy
@@ -84,20 +80,7 @@ class Encoder(nn.Module):
         x = F.linear(patches, weight, conv.bias)                # [B, h, w, 32]
         return self.cnn[1:](x.permute(0, 3, 1, 2))              # [B, K, h, w]
 
-    def forward(self, obs: torch.Tensor, reference: bool = False) -> torch.Tensor:
-        maps = self.extract(obs, reference)                     # [B, K, h, w]
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        maps = self.extract(obs)                                # [B, K, h, w]
         pre = self.mlp[0](maps.flatten(2))                      # [B, K, H]
-        return fused_mlp.mlp_tail(self.mlp, pre, self.kernels)  # [B, K, D] fp32
-
-
-def full_precision(x: torch.Tensor) -> torch.Tensor:
-    """Upcast half/bfloat16 tensors to fp32; leave fp32/fp64 alone."""
-    return x if x.dtype in (torch.float32, torch.float64) else x.float()
-
-
-def init_conv_xavier(module: nn.Module) -> None:
-    """C-SWM's initialisation: Xavier-uniform conv weights (gain 1), zero conv bias; the rest default."""
-    for m in module.modules():
-        if isinstance(m, nn.Conv2d):
-            nn.init.xavier_uniform_(m.weight)
-            nn.init.zeros_(m.bias)
+        return kmlp.mlp_tail(self.mlp, pre, self.kernels)       # [B, K, D] fp32

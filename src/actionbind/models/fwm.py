@@ -1,5 +1,5 @@
 """Factored world model (FWM; Biza et al., 2022b, §III and App. C) with optional soft action attention
-(Biza et al., 2022, §3), for the pick-and-place benchmark (``shared/spec/pickplace.md`` §8).
+(Biza et al., 2022, §3), for the pick-and-place benchmark (``docs/protocol.md``, pick and place).
 
 The state is already factored: one 14 x 18 x 18 crop per object (slot k = cube k). Per object:
 
@@ -11,9 +11,8 @@ The state is already factored: one 14 x 18 x 18 crop per object (slot k = cube k
               out_i = h_n([y_i, a_i, agg_i])
 
   with one-hidden-layer MLPs (Linear -> LayerNorm -> ReLU -> Linear).
-* action routing ``a_i``: ``copy`` gives every slot the normalised (x, y); ``soft`` gives slot k
-  ``alpha_k * value(a)`` from the same :class:`~actionbind.models.attention.ActionAttention` module as the
-  grid worlds. alpha is computed once per transition from the input state z and reused in every layer
+* action routing ``a_i`` by the same bindings as the grid worlds (:mod:`actionbind.models.bindings`):
+  ``copy`` gives every slot the normalised (x, y); ``soft`` gives slot k ``alpha_k * value(a)``. alpha is computed once per transition from the input state z and reused in every layer
   (``attention_per_layer`` recomputes it from y_{l-1}); a rollout recomputes it at every step.
 
 The loss is C-SWM's slot-mean hinge (FWM Eq. 5): :func:`actionbind.models.loss.contrastive_loss` with
@@ -27,18 +26,19 @@ import torch
 from torch import nn
 
 from actionbind.config import FWMConfig
-from actionbind.models.attention import ActionAttention
-from actionbind.models.encoders import init_conv_xavier
+from actionbind.models.bindings import BINDINGS
+from actionbind.models.layers import init_conv_xavier, mlp1
 from actionbind.precision import compute_dtype
 
 
-def mlp1(inp: int, hidden: int, out: int) -> nn.Sequential:
-    """FWM's one-hidden-layer MLP: Linear -> LayerNorm -> ReLU -> Linear."""
-    return nn.Sequential(nn.Linear(inp, hidden), nn.LayerNorm(hidden), nn.ReLU(), nn.Linear(hidden, out))
-
-
 class ObjectEncoder(nn.Module):
-    """Per-object CNN + FC head: crops [B, K, C, 18, 18] -> latents [B, K, Dz] (spec §8)."""
+    """Per-object CNN + FC head: crops [B, K, C, 18, 18] -> latents [B, K, Dz].
+
+    Args:
+        in_channels: channels of one object's crop (14: RGB + 4 coordinate channels, two views).
+        embed_dim: Dz, the size of an object latent.
+        hidden: width of the FC head.
+    """
 
     def __init__(self, in_channels: int, embed_dim: int, hidden: int = 512):
         super().__init__()
@@ -48,9 +48,11 @@ class ObjectEncoder(nn.Module):
             nn.Conv2d(64, 64, 5, stride=2, padding=1))                                           # 3 -> 1
         self.head = nn.Sequential(nn.Linear(64, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.LayerNorm(hidden),
                                   nn.ReLU(), nn.Linear(hidden, embed_dim))
+        self.kernels = "eager"
+        """``reference``: the plain Conv2d stack (see :meth:`forward`)."""
 
-    def forward(self, x: torch.Tensor, reference: bool = False) -> torch.Tensor:
-        """``reference``: the plain Conv2d stack. The fast path (same maths, same parameters) runs the convs in
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """With ``kernels = "reference"`` the plain Conv2d stack. The fast path (same maths, same parameters) runs the convs in
         channels_last with the input cast once to the autocast dtype, and the last conv as a Linear: on its
         3 x 3 input with padding 1 the 5 x 5 kernel's outer ring only ever meets zeros, so the conv is a matmul
         with the kernel's central 3 x 3 (measured on one core, bf16: encoder forward+backward 101 -> 70 ms for
@@ -58,7 +60,7 @@ class ObjectEncoder(nn.Module):
         B, K = x.shape[:2]
         x = x.flatten(0, 1)                                     # [B*K, C, 18, 18]
         last = self.cnn[-1]
-        if reference:
+        if self.kernels == "reference":
             h = self.cnn(x)                                     # [B*K, 64, 1, 1]
         else:
             h = self.cnn[:-1](x.to(compute_dtype(x), memory_format=torch.channels_last))  # [B*K, 64, 3, 3]
@@ -73,7 +75,16 @@ class ObjectEncoder(nn.Module):
 
 
 class GNNLayer(nn.Module):
-    """One message-passing round on the complete graph without self-edges; returns the update [B, K, Dz]."""
+    """One message-passing round on the complete graph without self-edges; returns the update [B, K, Dz].
+
+    Args:
+        embed_dim: Dz.
+        node_action_dim: size of the action row each node MLP receives (Da, or the value size under soft).
+        edge_action_dim: size of the raw action the edge MLP also receives (0: none).
+        num_slots: K.
+        hidden: hidden width of the edge and node MLPs.
+        edge_dim: output size of the edge MLP.
+    """
 
     def __init__(self, embed_dim: int, node_action_dim: int, edge_action_dim: int, num_slots: int,
                  hidden: int = 512, edge_dim: int = 512):
@@ -99,25 +110,35 @@ class GNNLayer(nn.Module):
 
 
 class FactoredWorldModel(nn.Module):
-    """Encoder + residual GNN stack (+ soft attention); the interface of :class:`WorldModel` for training."""
+    """Encoder + residual GNN stack (+ soft attention); the interface of :class:`WorldModel` for training.
+
+    Args:
+        cfg: the factored model's settings (L, Dz, K, widths, binding copy or soft).
+    """
+
+    has_compiled_kernels = False
 
     def __init__(self, cfg: FWMConfig):
         super().__init__()
         self.cfg = cfg
         Dz, Da, K = cfg.embed_dim, cfg.action_dim, cfg.num_slots
+        self.binding = BINDINGS[cfg.binding]
         self.encoder = ObjectEncoder(cfg.in_channels, Dz, cfg.hidden)
-        self.attention = ActionAttention(Dz, Da, cfg.hidden, value_dim=cfg.value_dim) if cfg.binding == "soft" else None
-        node_action = cfg.value_dim if cfg.binding == "soft" else Da
+        self.attention = self.binding.attention(cfg)
+        node_action = self.binding.gnn_action_dim(cfg)
         self.layers = nn.ModuleList(
             GNNLayer(Dz, node_action, Da if cfg.edge_actions else 0, K, cfg.hidden, cfg.edge_dim)
             for _ in range(cfg.layers))
         if cfg.xavier_init:
             init_conv_xavier(self)
 
-    def encode(self, obs: torch.Tensor, reference: bool = False) -> torch.Tensor:
-        """Factored states float [B, K, 14, 18, 18] -> latents [B, K, Dz] fp32 (also under autocast);
-        ``reference``: the plain Conv2d encoder (see :meth:`ObjectEncoder.forward`)."""
-        return self.encoder(obs, reference=reference).float()
+    def kernels_engage(self, batch: int) -> bool:
+        """The factored model has no compiled kernels."""
+        return False
+
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        """Factored states float [B, K, 14, 18, 18] -> latents [B, K, Dz] fp32 (also under autocast)."""
+        return self.encoder(obs).float()
 
     def attention_weights(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """alpha [B, K] (fp32, rows sum to one) of the action over the objects; soft binding only."""
@@ -127,14 +148,9 @@ class FactoredWorldModel(nn.Module):
 
     def route(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """The node nets' per-slot action rows [B, K, An] for state z [B, K, Dz] and action [B, Da]."""
-        B, K = z.shape[:2]
-        if self.attention is None:
-            return action[:, None].expand(B, K, action.shape[-1])             # [B, K, Da]
-        alpha = self.attention_weights(z, action)                             # [B, K]
-        value = self.attention.value(action)                                  # [B, V]
-        return alpha[:, :, None].to(value.dtype) * value[:, None]             # [B, K, V]
+        return self.binding.route(self, z, action)
 
-    def step(self, z: torch.Tensor, action: torch.Tensor, reference: bool = False) -> torch.Tensor:
+    def step(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """One predicted transition: z [B, K, Dz], action [B, Da] -> z' = y_L [B, K, Dz]."""
         edge_action = action if self.cfg.edge_actions else None
         a = self.route(z, action)                                             # [B, K, An], once from z
@@ -156,8 +172,8 @@ class FactoredWorldModel(nn.Module):
             out.append(z)
         return torch.stack(out, 1) if every else z
 
-    def positive_energy(self, z: torch.Tensor, action: torch.Tensor, z_next: torch.Tensor, norm: float,
-                        reference: bool = False) -> torch.Tensor:
-        """H_pos [B] = norm * mean_k ||z'_k - z_next_k||^2 (``reference`` is accepted for interface parity)."""
+    def positive_energy(self, z: torch.Tensor, action: torch.Tensor, z_next: torch.Tensor, norm: float
+                        ) -> torch.Tensor:
+        """H_pos [B] = norm * mean_k ||z'_k - z_next_k||^2."""
         pred = self.step(z, action)                                           # [B, K, Dz]
         return norm * (pred.float() - z_next.float()).pow(2).sum(-1).mean(-1)

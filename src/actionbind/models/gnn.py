@@ -26,12 +26,22 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from actionbind.models import fused, fused_mlp
-from actionbind.models.encoders import full_precision, mlp
+from actionbind.models import kernels
+from actionbind.models.kernels import edge, mlp as kmlp
+from actionbind.models.layers import full_precision, mlp
 from actionbind.precision import compute_dtype
 
 
 class TransitionGNN(nn.Module):
+    """C-SWM's transition GNN over K slots.
+
+    Args:
+        embed_dim: D, the size of a slot embedding.
+        action_dim: size of the action row each slot's node MLP receives (the binding decides its content).
+        num_slots: K; with K = 1 there are no edges and no edge MLP.
+        hidden: width of the edge and node MLPs (the edge MLP's output too).
+    """
+
     def __init__(self, embed_dim: int, action_dim: int, num_slots: int, hidden: int = 512):
         super().__init__()
         self.D, self.A, self.K, self.H = embed_dim, action_dim, num_slots, hidden
@@ -42,17 +52,17 @@ class TransitionGNN(nn.Module):
         # Edge list of the reference path, ordered by receiver (K-1 senders each).
         self.register_buffer("recv", torch.tensor([p[0] for p in pairs], dtype=torch.long), persistent=False)
         self.register_buffer("send", torch.tensor([p[1] for p in pairs], dtype=torch.long), persistent=False)
-        self.register_buffer("shift_send", fused.shift_senders(num_slots), persistent=False)
+        self.register_buffer("shift_send", edge.shift_senders(num_slots), persistent=False)
         self.kernels = "eager"
-        """``compiled``: CPU training steps with at least ``fused.MIN_EDGES`` edges run the edge MLP through
-        :mod:`actionbind.models.fused`, large node batches :func:`fused_mlp.mlp_tail` (see
-        :func:`fused.set_kernels`)."""
+        """``compiled``: CPU training steps with at least ``kernels.MIN_EDGES`` edges run the edge MLP through
+        :mod:`.kernels.edge`, large node batches :func:`.kernels.mlp.mlp_tail` (see :func:`.kernels.set_kernels`;
+        the reference path is :meth:`reference`, which the callers choose)."""
 
     # -- fast path -----------------------------------------------------------------------------------
     def edge_hidden_sum(self, z: torch.Tensor) -> torch.Tensor:
         """Edge MLP up to (not including) its last Linear, summed over senders: [B, K, D] -> [B, K, H]."""
         K = self.K
-        if fused.use_compiled(self.kernels, z, z.shape[0] * K * (K - 1), fused.MIN_EDGES):
+        if kernels.use_compiled(self.kernels, z, z.shape[0] * K * (K - 1), kernels.MIN_EDGES):
             return self._edge_hidden_sum_fused(z)
         pairs = torch.cat([z[:, self.recv], z[:, self.send]], -1)  # [B, K(K-1), 2D] receiver-major, tiny
         h = torch.relu(self.edge[0](pairs))                      # [B, K(K-1), H]
@@ -66,7 +76,7 @@ class TransitionGNN(nn.Module):
             zf = full_precision(z)
             P = F.linear(zf, lin1.weight[:, :D], lin1.bias)     # [B, K, H] receiver half
             Q = F.linear(zf, lin1.weight[:, D:])                 # [B, K, H] sender half
-        return fused.EdgeHiddenSum.apply(P, Q, lin2.weight, lin2.bias, norm.weight, norm.bias, norm.eps,
+        return edge.EdgeHiddenSum.apply(P, Q, lin2.weight, lin2.bias, norm.weight, norm.bias, norm.eps,
                                          compute_dtype(z, torch.float32), self.shift_send)  # [B, K, H]
 
     def edge_aggregate(self, z: torch.Tensor) -> torch.Tensor | None:
@@ -100,13 +110,7 @@ class TransitionGNN(nn.Module):
 
     def node_out(self, pre: torch.Tensor) -> torch.Tensor:
         """Rest of the node MLP from the first Linear's pre-activation: [..., H] -> [..., D] fp32."""
-        return fused_mlp.mlp_tail(self.node, pre, self.kernels)  # [..., D] fp32
-
-    def forward(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """Predicted change dz for per-slot actions [B, K, A] (or one action [B, A] shared by all slots)."""
-        pre = self.node_pre(z)                                  # [B, K, H]
-        act = self.action_term(action)                          # [B, K, H] or [B, H]
-        return self.node_out(pre + (act if act.dim() == 3 else act[:, None]))  # [B, K, D]
+        return kmlp.mlp_tail(self.node, pre, self.kernels)     # [..., D] fp32
 
     # -- reference path (the original code's structure) ---------------------------------------------
     def reference(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:

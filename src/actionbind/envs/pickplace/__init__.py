@@ -1,9 +1,9 @@
-"""Robotic pick and place with six cubes (spec ``shared/spec/pickplace.md``); the simulator needs the
+"""Robotic pick and place with six cubes (``docs/protocol.md``, §P1-P11); the simulator needs the
 ``[robot]`` extra (pybullet, example-robot-data), imported only when an env or scene is made.
 
 | module | holds |
 |---|---|
-| ``config`` | constants of the spec and :class:`PickPlaceConfig` (the [D] choices) |
+| ``config`` | the benchmark's constants and :class:`PickPlaceConfig` (the [D] choices) |
 | ``scene`` | the PyBullet client: floor, UR5 + box gripper URDF, cubes, spawning |
 | ``primitives`` | IK, heightmap, pick and place |
 | ``observe`` | side and in-hand cameras, segmentation crops, coordinate channels, :func:`factored_state` |

@@ -1,8 +1,8 @@
-"""Settings of the pick-and-place benchmark: fixed constants of the spec and the [D] choices as options.
+"""Settings of the pick-and-place benchmark: its fixed constants and the undocumented choices as options.
 
-Spec: ``shared/spec/pickplace.md``. Every default the spec marks [D] (not given by the sources) is a
-field of :class:`PickPlaceConfig`; the constants here are the values the spec states [S] or takes from the
-authors' lab env [L].
+``docs/protocol.md`` (pick and place) describes the setting. Every default that neither paper gives (marked
+[D]) is a field of :class:`PickPlaceConfig`; the constants here are the values the papers state [S] or take
+from the authors' lab environment [L].
 """
 
 from __future__ import annotations
@@ -10,13 +10,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from actionbind.errors import ActionbindError
 
-# -- scene (spec §1, §3) -----------------------------------------------------------------------------------
+# -- scene (protocol §P1, §P3) -----------------------------------------------------------------------------------
 TIME_STEP = 1.0 / 240.0
 GRAVITY = -10.0
 WORKSPACE = ((0.35, 0.65), (-0.15, 0.15))     # x range, y range in metres; robot base at the origin
 WORKSPACE_CENTER = (0.5, 0.0)
+WORKSPACE_LOW = np.array([WORKSPACE[0][0], WORKSPACE[1][0]])    # (x, y) corners, metres
+WORKSPACE_HIGH = np.array([WORKSPACE[0][1], WORKSPACE[1][1]])
 INVALID_MARGIN = 0.02                         # a free cube beyond the workspace + 2 cm ends the episode
 NUM_CUBES = 6
 CUBE_SIZE = 0.03
@@ -28,7 +32,7 @@ SPAWN_DROP_Z = 0.05                           # cube centres start 5 cm up ...
 SPAWN_SETTLE_STEPS = 50                       # ... and fall for 50 steps
 MAX_ACTIONS = 20
 
-COLORS = {  # slot k = cube k (spec §3); rgba
+COLORS = {  # slot k = cube k (protocol §P3); rgba
     "distinct": ((0.85, 0.10, 0.10, 1), (0.10, 0.30, 0.80, 1), (0.10, 0.60, 0.10, 1),
                  (0.90, 0.50, 0.05, 1), (0.90, 0.80, 0.10, 1), (0.50, 0.15, 0.50, 1)),
     "red": ((0.85, 0.10, 0.10, 1),) * NUM_CUBES,
@@ -36,7 +40,7 @@ COLORS = {  # slot k = cube k (spec §3); rgba
 COLOR_NAMES = ("red", "blue", "green", "orange", "yellow", "purple")
 FLOOR_RGBA = (0.8, 0.8, 0.8, 1.0)
 
-# -- robot (spec §2) -----------------------------------------------------------------------------------------
+# -- robot (protocol §P2) -----------------------------------------------------------------------------------------
 HOME_JOINTS = (0.0, -2.137, 1.432, -0.915, -1.591, 0.071)
 ARM_FORCES = (150.0, 150.0, 150.0, 28.0, 28.0, 28.0)
 FINGER_CLOSED = 0.036                         # prismatic joint value; 0 is open
@@ -45,7 +49,7 @@ FINGER_GAIN = 0.02
 GRASP_FORCE = 50.0                            # max force of the fixed constraint that holds a grasped cube
 TOP_DOWN_EULER = (0.0, math.pi, 0.0)          # TCP orientation for every primitive: z down, fingers close along x
 
-# -- primitives (spec §4) ------------------------------------------------------------------------------------
+# -- primitives (protocol §P4) ------------------------------------------------------------------------------------
 HEIGHTMAP_SIZE = 90                           # px over the workspace, 1/3 cm per px
 HEIGHT_WINDOW = 0.5 * CUBE_SIZE               # h = max height within +-1.5 cm of the action
 PRE_HEIGHT = 0.10                             # pre-pose and lift/retract distance
@@ -59,7 +63,7 @@ OPEN_STEPS = 30
 SETTLE_STEPS = 100
 GRASP_FAIL_TOL = 0.001                        # both fingers within 1 mm of closed: nothing grasped
 
-# -- observation (spec §5) -----------------------------------------------------------------------------------
+# -- observation (protocol §P5) -----------------------------------------------------------------------------------
 IMAGE_SIZE = 90
 CROP_SIZE = 18
 CROP_PAD = 4
@@ -87,14 +91,14 @@ CAMERA_B = CameraSpec(eye=(0.50, -0.45, 0.30), target=(0.50, 0.00, 0.04))  # sid
 
 @dataclass(frozen=True)
 class PickPlaceConfig:
-    """The benchmark's [D] choices (spec §11); the defaults are the spec's."""
+    """The benchmark's [D] choices (protocol §P11); the defaults are those of §P11."""
 
     colors: str = "distinct"
     """Cube colours by slot: "distinct" (red, blue, green, orange, yellow, purple) or "red" (FWM's all-red)."""
     random_yaw: bool = False
     """Spawn cubes with a uniformly random yaw instead of axis-aligned."""
     show_arm: bool = False
-    """Render the UR5's arm links. At home the arm shows only at the top edge of view A (the spec means it to be
+    """Render the UR5's arm links. At home the arm shows only at the top edge of view A (§P5 means it to be
     out of view); its meshes make TinyRenderer about 10x slower. The gripper is always drawn."""
     max_actions: int = MAX_ACTIONS
     """Episode limit in primitives (truncation)."""
@@ -127,3 +131,8 @@ class PickPlaceConfig:
             "cameras": [vars(c) for c in self.cameras], "occlusion": self.occlusion,
             "inhand_distance": self.inhand_distance, "inhand_fov": self.inhand_fov,
         }
+
+
+def normalize_xy(xy) -> np.ndarray:
+    """Action positions in metres [..., 2] -> float32 [-1, 1] over the workspace (the factored model's input)."""
+    return ((np.asarray(xy) - WORKSPACE_LOW) / (WORKSPACE_HIGH - WORKSPACE_LOW) * 2 - 1).astype(np.float32)

@@ -1,17 +1,17 @@
-"""Robotic pick-and-place with six cubes: a UR5 with a box gripper in PyBullet (spec ``pickplace.md``), the
+"""Robotic pick-and-place with six cubes: a UR5 with a box gripper in PyBullet (``docs/protocol.md`` §P1-P11), the
 robot benchmark of Biza et al. (2022) §4.1 after FWM (Biza et al., 2022b).
 
 ## Description
 Six 3 cm cubes (slot k = cube k, fixed colours red, blue, green, orange, yellow, purple) lie in a 30 x 30 cm
 workspace in front of a UR5. Each action is one top-down primitive at (x, y): a pick when the hand is
-empty, a place when it holds a cube. The fingertip height comes from a heightmap of the scene (spec §4).
+empty, a place when it holds a cube. The fingertip height comes from a heightmap of the scene (protocol §P4).
 The arm is at its home pose, out of the way, whenever an observation is taken. ``task`` selects the goal
 check that ends an episode with reward 1: ``"tower"`` (training: a tower of 4), or the zero-shot
 ``"wall"``, ``"stairs"``, ``"two-towers"``, ``"three-towers"`` (see :mod:`.tasks`).
 
 ## Action Space
 ``Box([0.35, -0.15], [0.65, 0.15], (2,), float32)``: (x, y) of the primitive in metres, robot base at the
-origin. A finite action outside the workspace is clipped to it (spec §4) and ``info["clipped"]`` is True;
+origin. A finite action outside the workspace is clipped to it (protocol §P4) and ``info["clipped"]`` is True;
 an action that is not two finite numbers raises :class:`~actionbind.errors.ActionbindError`.
 
 ## Observation Space
@@ -60,8 +60,7 @@ from actionbind.envs.pickplace.scene import Scene
 from actionbind.envs.pickplace.tasks import check_task, goal_reached
 from actionbind.errors import ActionbindError
 
-ACTION_LOW = np.array([C.WORKSPACE[0][0], C.WORKSPACE[1][0]])
-ACTION_HIGH = np.array([C.WORKSPACE[0][1], C.WORKSPACE[1][1]])
+ACTION_LOW, ACTION_HIGH = C.WORKSPACE_LOW, C.WORKSPACE_HIGH
 
 
 def validate_action(action: Any) -> np.ndarray:
@@ -158,6 +157,9 @@ class PickPlaceEnv(gym.Env):
         return obs, float(info["success"]), terminated, truncated, info
 
     def render(self):
+        """Both side views side by side [90, 180, 3] uint8 with ``render_mode="rgb_array"``; None without one."""
+        if self.render_mode is None:
+            return None
         if self.last_observation is None:
             raise ActionbindError("render() before reset()")
         return np.concatenate(list(self.last_observation.views), axis=1)   # [90, 180, 3]

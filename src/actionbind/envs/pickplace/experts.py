@@ -1,4 +1,4 @@
-"""Experts: the noiseless plan follower (evaluation demos, spec §6) and the noisy data policy (spec §7).
+"""Experts: the noiseless plan follower (evaluation demos, protocol §P6) and the noisy data policy (protocol §P7).
 
 Experts act on the ground truth the env returns in ``info`` (``positions`` [6, 3], ``held`` bool [6]) and
 return an (x, y) action in metres. Randomness comes only from the generator passed to ``act``.
@@ -60,7 +60,7 @@ class PlanExpert:
 
 def tower_expert_action(positions: np.ndarray, held: np.ndarray, rng: np.random.Generator,
                         target: str = "tallest") -> np.ndarray:
-    """One action of the training-data expert (spec §7) that builds a single tower.
+    """One action of the training-data expert (protocol §P7) that builds a single tower.
 
     Empty hand: a uniformly random uncovered cube outside the tallest column(s) (any top cube when every
     column has the same height). Holding: the top of the tallest column (``target="tallest"``, ties at
@@ -83,7 +83,7 @@ def tower_expert_action(positions: np.ndarray, held: np.ndarray, rng: np.random.
 
 @dataclass(frozen=True)
 class NoisyDataPolicy:
-    """The training-data policy (spec §7): expert with probability ``p_expert``, else a uniformly random
+    """The training-data policy (protocol §P7): expert with probability ``p_expert``, else a uniformly random
     (x, y) in the workspace; every action then gets ``noise`` (metres) of 2-D noise."""
 
     p_expert: float = 0.7
@@ -91,7 +91,7 @@ class NoisyDataPolicy:
     noise: float = 0.01
     """Noise scale: "uniform" r ~ U[0, noise] in a random direction; "gaussian" sigma = noise per axis."""
     noise_kind: str = "uniform"
-    """"uniform" (the spec's default) or "gaussian"."""
+    """"uniform" (the default, docs/protocol.md §P7) or "gaussian"."""
     expert: str = "tallest"
     """Place target of the expert: "tallest" column (default) or "random_target"."""
 

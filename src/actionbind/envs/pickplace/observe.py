@@ -1,4 +1,4 @@
-"""Factored observations (spec §5): side views, per-object crops, coordinate channels, in-hand views.
+"""Factored observations (protocol §P5): side views, per-object crops, coordinate channels, in-hand views.
 
 Per state and object k (slot k = cube k, fixed colour), per side view v (A then B)::
 

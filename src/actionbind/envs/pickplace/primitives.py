@@ -1,4 +1,4 @@
-"""Top-down pick and place primitives on a :class:`~actionbind.envs.pickplace.scene.Scene` (spec §4).
+"""Top-down pick and place primitives on a :class:`~actionbind.envs.pickplace.scene.Scene` (protocol §P4).
 
 Both primitives start and end with the arm at its home pose. Transit moves are kinematic (IK, then joint
 resets, a held cube teleported with the hand); the approach, the grasp, the release and the lift are
@@ -40,7 +40,7 @@ def solve_ik(scene: Scene, pos, seed: np.ndarray | None = None, refine: int = 3)
     """Arm joints [6] that put the TCP at ``pos`` pointing straight down.
 
     Solved from ``seed`` (default: the current joints), then re-solved ``refine`` times from the previous
-    solution; this equals the spec's reset-and-resolve refinement without touching the simulation.
+    solution; this equals the reset-and-resolve refinement of §P4 without touching the simulation.
     """
     bc = scene.bc
     orn = bc.getQuaternionFromEuler(C.TOP_DOWN_EULER)
@@ -107,7 +107,7 @@ def height_at(scene: Scene, x: float, y: float) -> float:
 # -- grasping ------------------------------------------------------------------------------------------------
 
 def grasped_cube(scene: Scene) -> int | None:
-    """The cube between the closed fingers, or None when the grasp failed (spec §4)."""
+    """The cube between the closed fingers, or None when the grasp failed (protocol §P4)."""
     if np.all(np.abs(scene.finger_joints() - C.FINGER_CLOSED) < C.GRASP_FAIL_TOL):
         return None
     bc = scene.bc

@@ -1,7 +1,7 @@
-"""The PyBullet scene: one DIRECT client with a floor, a UR5 with a box gripper, and six cubes (spec §1-3).
+"""The PyBullet scene: one DIRECT client with a floor, a UR5 with a box gripper, and six cubes (protocol §P1-P3).
 
 The UR5 comes from the ``example-robot-data`` wheel; its URDF is rewritten with absolute mesh paths and
-the gripper links of spec §2 are appended under ``tool0``, so the arm and gripper load as one body:
+the gripper links of protocol §P2 are appended under ``tool0``, so the arm and gripper load as one body:
 
 | link | geometry (tool0 frame: x = closing axis, z = out of the flange) | joint |
 |---|---|---|
@@ -69,7 +69,7 @@ def _box_link(name: str, size: tuple[float, float, float], xyz: tuple[float, flo
 
 
 def gripper_urdf() -> str:
-    """URDF elements of the two-finger box gripper (spec §2), to be inserted into the UR5's ``<robot>``."""
+    """URDF elements of the two-finger box gripper (protocol §P2), to be inserted into the UR5's ``<robot>``."""
     lim = f'<limit lower="0" upper="{C.FINGER_CLOSED}" effort="{C.FINGER_FORCE}" velocity="1"/>'
     return "".join([
         _box_link("palm", (0.085, 0.025, 0.005), (0, 0, 0.0025)),
@@ -217,7 +217,7 @@ class Scene:
             self.bc.stepSimulation()
 
     def sample_spawn(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Random non-overlapping start (spec §3): xy [6, 2] and yaw [6], drawn from ``rng`` only."""
+        """Random non-overlapping start (protocol §P3): xy [6, 2] and yaw [6], drawn from ``rng`` only."""
         (x0, x1), (y0, y1) = C.WORKSPACE
         s = C.SPAWN_SHRINK
         while True:  # rejection sampling; a dead end (rare) restarts the whole draw

@@ -1,4 +1,4 @@
-"""Tasks: goal checks on true cube positions and the optimal pick/place plans (spec §6).
+"""Tasks: goal checks on true cube positions and the optimal pick/place plans (protocol §P6).
 
 | task | goal check | optimal plan | actions |
 |---|---|---|---|
@@ -117,7 +117,7 @@ def goal_reached(task: str, positions: np.ndarray, held: np.ndarray | None = Non
 
 
 def zero_shot_goals(positions: np.ndarray, held: np.ndarray | None = None) -> list[str]:
-    """The zero-shot tasks whose goal holds (training-data hygiene, spec §7)."""
+    """The zero-shot tasks whose goal holds (training-data hygiene, protocol §P7)."""
     return [t for t in ZERO_SHOT_TASKS if goal_reached(t, positions, held)]
 
 

@@ -4,7 +4,7 @@ States stay as stored (uint8 crops [S, 6, 2, 3, 18, 18], boxes, held flags) in o
 training device; a batch gathers them and builds the float model input [B, 6, 14, 18, 18] with
 :func:`factored_batch`, the torch twin of :func:`actionbind.envs.pickplace.observe.factored_state` (the
 coordinate channels are one lookup in :func:`~actionbind.envs.pickplace.observe.coord_table`). Actions are
-(x, y) normalised to [-1, 1] over the workspace (spec §8), optionally with the pick/place bit.
+(x, y) normalised to [-1, 1] over the workspace, optionally with the pick/place bit.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from actionbind.data.pickplace_store import PickPlaceData, load_pickplace
+from actionbind.data.pickplace.store import PickPlaceData, load_pickplace
 from actionbind.envs.pickplace import config as C
 from actionbind.envs.pickplace.observe import coord_table
 from actionbind.errors import ActionbindError
@@ -37,19 +37,22 @@ def factored_batch(crops: torch.Tensor, boxes: torch.Tensor, held: torch.Tensor,
     return out.flatten(-2).permute(0, 1, 4, 2, 3)               # [B, K, 14, n, n] channels-last view
 
 
-def encode_actions(data: PickPlaceData, action_type_bit: bool = False) -> np.ndarray:
-    """float32 [N, Da]: normalised (x, y), plus the pick (0) / place (1) bit when asked."""
-    a = data.normalized_actions()                               # [N, 2]
-    if action_type_bit:
-        a = np.concatenate([a, data["action_type"][:, None].astype(np.float32)], 1)
+def check_fits(model_cfg, channels: int, num_slots: int, source: str) -> None:
+    """Raise a one-line error when the states of ``source`` do not fit the factored model config."""
+    if channels != model_cfg.in_channels:
+        raise ActionbindError(f"{source}: object crops have {channels} channels but model.in_channels is "
+                              f"{model_cfg.in_channels}")
+    if num_slots != model_cfg.num_slots:
+        raise ActionbindError(f"{source}: states hold {num_slots} objects but model.num_slots is {model_cfg.num_slots}")
+
+
+def action_vectors(xy: np.ndarray, action_type: np.ndarray, type_bit: bool = False) -> np.ndarray:
+    """The factored model's action vectors float32 [..., Da]: (x, y) in metres [..., 2] normalised to [-1, 1]
+    over the workspace, plus the pick (0) / place (1) bit of ``action_type`` [...] when asked."""
+    a = C.normalize_xy(xy)
+    if type_bit:
+        a = np.concatenate([a, np.asarray(action_type, np.float32)[..., None]], -1)
     return a
-
-
-def normalize_xy(xy: np.ndarray) -> np.ndarray:
-    """Metres [..., 2] -> [-1, 1] over the workspace, the same map as ``PickPlaceData.normalized_actions``."""
-    (x0, x1), (y0, y1) = C.WORKSPACE
-    lo, hi = np.array([x0, y0]), np.array([x1, y1])
-    return ((np.asarray(xy) - lo) / (hi - lo) * 2 - 1).astype(np.float32)
 
 
 class PickPlaceStates:
@@ -75,7 +78,15 @@ class PickPlaceStates:
 
 
 class PickPlaceTransitions:
-    """Training samples (s_t, a_t, s_t+1) of a pick-and-place file; same ``batch`` interface as TransitionSet."""
+    """Training samples (s_t, a_t, s_t+1) of a pick-and-place file; same interface as
+    :class:`~actionbind.data.datasets.TransitionSet` (``for_training``, ``len``, ``batch``).
+
+    Args:
+        data: the loaded file.
+        device: where states and actions live.
+        action_type_bit: append the pick/place bit to the normalised (x, y).
+        max_episodes: keep only the transitions of the first N episodes (None: all).
+    """
 
     def __init__(self, data: PickPlaceData, device: str | torch.device = "cpu", action_type_bit: bool = False,
                  max_episodes: int | None = None):
@@ -84,18 +95,23 @@ class PickPlaceTransitions:
             raise ActionbindError(f"{data.path}: no transitions to train on")
         self.states = PickPlaceStates(data, device)
         self.state = torch.from_numpy(data["state"][keep]).to(device)                 # [N] index of s_t
-        self.actions = torch.from_numpy(encode_actions(data, action_type_bit)[keep]).to(device)  # [N, Da]
+        acts = action_vectors(data["actions"], data["action_type"], action_type_bit)   # [N, Da]
+        self.actions = torch.from_numpy(acts[keep]).to(device)
         self.action_dim = self.actions.shape[-1]
         self.channels = self.states.channels
         self.num_slots = self.states.num_slots
 
     @classmethod
-    def from_file(cls, path, device="cpu", action_type_bit: bool = False, max_episodes: int | None = None):
-        return cls(load_pickplace(path), device, action_type_bit, max_episodes)
+    def for_training(cls, cfg, device: str | torch.device = "cpu") -> "PickPlaceTransitions":
+        """The training transitions of a TrainConfig, checked against its factored model config."""
+        data = cls(load_pickplace(cfg.train_data), device, cfg.model.action_type_bit, cfg.max_train_episodes or None)
+        check_fits(cfg.model, data.channels, data.num_slots, cfg.train_data)
+        return data
 
     def __len__(self) -> int:
         return len(self.state)
 
     def batch(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Model inputs (s_t, a_t, s_t+1) of samples [B]: float states [B, K, 14, 18, 18], actions [B, Da]."""
         s = self.state[idx]
         return self.states.obs(s), self.actions[idx], self.states.obs(s + 1)

@@ -1,8 +1,8 @@
-"""Pick-and-place datasets: noisy-expert training transitions and successful expert demos (spec §5, §7).
+"""Pick-and-place datasets: noisy-expert training transitions and successful expert demos (protocol §P5, §P7).
 
-The file layout is documented in :mod:`actionbind.data.pickplace_store`.
+The file layout is documented in :mod:`actionbind.data.pickplace.store`.
 
-Episodes (spec §7): training episodes end at the tower-of-4 goal, after 20 actions, or when invalid (a free
+Episodes (protocol §P7): training episodes end at the tower-of-4 goal, after 20 actions, or when invalid (a free
 cube left the workspace; the invalid transition is dropped). Episodes in which any zero-shot goal holds
 after an action are dropped (``dropped_zero_shot``). The file holds exactly ``transitions`` transitions;
 the last episode is cut to fit (``truncated``). Demos keep only episodes that reach the task's goal.
@@ -19,13 +19,12 @@ depend on the number of workers. The parts folder is removed after a successful 
 
 from __future__ import annotations
 
+import functools
 import json
-import multiprocessing as mp
 import os
 import shutil
 import time
-from collections import Counter, deque
-from concurrent.futures import ProcessPoolExecutor
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,10 +32,11 @@ from typing import Any
 import numpy as np
 
 from actionbind.data.hdf5 import decode_attr
+from actionbind.data.pool import ordered_chunks
 from actionbind.envs.pickplace import config as C
 from actionbind.envs.pickplace.experts import NoisyDataPolicy, PlanExpert
 from actionbind.envs.pickplace.tasks import TASKS, TRAIN_TASK, check_task, zero_shot_goals
-from actionbind.data.pickplace_store import (ALL_FIELDS, ENV_ID, EPISODE_FIELDS, FORMAT, FORMAT_VERSION, RNG_SCHEME,
+from actionbind.data.pickplace.store import (ALL_FIELDS, ENV_ID, EPISODE_FIELDS, FORMAT, FORMAT_VERSION, RNG_SCHEME,
                                              STATE_FIELDS, TRANSITION_FIELDS, PickPlaceData, PickPlaceWriter,
                                              load_pickplace, open_pickplace)
 from actionbind.errors import ActionbindError
@@ -101,7 +101,7 @@ def _start(env, seed: int, attempt: int, domain: int):
 
 
 def train_episode(env, policy: NoisyDataPolicy, seed: int, attempt: int) -> EpisodeRecord | str:
-    """One training episode (spec §7) or the reason it is dropped: "zero_shot" or "empty" (invalid at once)."""
+    """One training episode (protocol §P7) or the reason it is dropped: "zero_shot" or "empty" (invalid at once)."""
     ep, info, rng = _start(env, seed, attempt, 0)
     while True:
         action, from_expert = policy.act(info["positions"], info["held"], rng)
@@ -203,8 +203,9 @@ def _chunk_path(job: _Job, j: int) -> Path:
     return Path(job.parts) / f"chunk-{j:05d}.h5"
 
 
-def run_chunk(job: _Job, j: int) -> dict[str, Any]:
-    """Play attempts ``j * chunk_size ..`` of ``job`` into their chunk file (or reuse a finished one)."""
+def run_chunk(job: _Job, j: int, events=None) -> dict[str, Any]:
+    """Play attempts ``j * chunk_size ..`` of ``job`` into their chunk file (or reuse a finished one);
+    ``events`` (a queue) receives the length of every kept episode (0 for a dropped attempt) as it ends."""
     path = _chunk_path(job, j)
     if path.exists():
         try:
@@ -225,6 +226,8 @@ def run_chunk(job: _Job, j: int) -> dict[str, Any]:
             dropped[r] += 1
         else:
             kept.append(r)
+        if events is not None:
+            events.put(0 if isinstance(r, str) else r.length)
     arrays = _arrays(kept)
     summary = {"chunk": j, "attempts": job.chunk_size, "lengths": [ep.length for ep in kept],
                "dropped": dict(dropped), "seconds": time.perf_counter() - t0,
@@ -240,34 +243,11 @@ def run_chunk(job: _Job, j: int) -> dict[str, Any]:
     return summary
 
 
-def _chunks(job: _Job, workers: int):
-    """Chunk summaries in index order 0, 1, 2, ... until the consumer stops."""
-    if workers == 1:
-        j = 0
-        while True:
-            yield run_chunk(job, j)
-            j += 1
-        return
-    ctx = mp.get_context("spawn")   # no fork of a parent holding open HDF5 files or a physics client
-    with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-        window = deque(pool.submit(run_chunk, job, c) for c in range(2 * workers))
-        nxt = 2 * workers
-        try:
-            while True:
-                try:
-                    result = window.popleft().result()
-                except Exception as e:
-                    if isinstance(e, ActionbindError):
-                        raise
-                    raise ActionbindError(f"a pick-and-place collection worker failed ({e.__class__.__name__}: {e}); "
-                                          "finished chunks are kept, rerun to resume (with workers > 1 the script "
-                                          "needs an `if __name__ == '__main__':` guard)") from e
-                window.append(pool.submit(run_chunk, job, nxt))
-                nxt += 1
-                yield result
-        finally:
-            for fut in window:
-                fut.cancel()
+def _chunks(job: _Job, workers: int, events=None):
+    """Chunk summaries in index order 0, 1, 2, ... until the consumer stops (finished chunks are kept, so a
+    rerun resumes)."""
+    yield from ordered_chunks(functools.partial(run_chunk, job, events=events), workers,
+                              what="pick-and-place collection")
 
 
 def _head(arrays: dict[str, np.ndarray], episodes: int, last_length: int | None = None) -> dict[str, np.ndarray]:
@@ -303,6 +283,38 @@ def _read_chunk(path: Path) -> dict[str, np.ndarray]:
         return {k: f[k][()] for k in ALL_FIELDS}
 
 
+def _progress_events(bar, kind: str, target: int):
+    """A queue the workers report finished attempts to, and a thread that moves ``bar`` by episode (demos) or
+    by transitions (train); returns the queue and the function that stops the thread."""
+    import queue
+    import threading
+    import multiprocessing as mp
+
+    manager = mp.get_context("spawn").Manager()
+    events = manager.Queue()
+    done = threading.Event()
+
+    def drain():
+        while not done.is_set():
+            try:
+                length = events.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            except (EOFError, OSError):
+                return
+            n = length if kind == "train" else int(length > 0)
+            bar.update(max(0, min(n, target - bar.n)))
+
+    thread = threading.Thread(target=drain, daemon=True)
+    thread.start()
+
+    def stop():
+        done.set()
+        thread.join()
+        manager.shutdown()
+    return events, stop
+
+
 def _collect(job: _Job, out_path: str | os.PathLike, target: int, workers: int, progress: bool,
              keep_parts: bool, max_attempts: int) -> dict[str, Any]:
     """Run chunks until ``target`` transitions (train) or episodes (demos) exist, then merge them."""
@@ -323,13 +335,16 @@ def _collect(job: _Job, out_path: str | os.PathLike, target: int, workers: int, 
     t0 = time.perf_counter()
     used: list[dict] = []
     have = 0
-    bar = tqdm(total=target, desc=f"pickplace {job.kind} {job.task}", unit=unit[:5], disable=not progress)
-    chunks = _chunks(job, int(workers))
+    bar = tqdm(total=target, desc=f"pickplace {job.kind} {job.task}", unit=f" {unit}s", unit_scale=False,
+               disable=not progress)
+    events, stop = (_progress_events(bar, job.kind, target) if progress else (None, None))
+    chunks = _chunks(job, int(workers), events)
     try:
         for summary in chunks:
             used.append(summary)
             got = sum(summary["lengths"]) if job.kind == "train" else len(summary["lengths"])
-            bar.update(min(got, target - have))
+            if summary.get("resumed") or events is None:     # chunks from an earlier run send no events
+                bar.update(max(0, min(got, target - bar.n)))
             have += got
             if have >= target:
                 break
@@ -338,6 +353,8 @@ def _collect(job: _Job, out_path: str | os.PathLike, target: int, workers: int, 
                                       f"{len(used) * job.chunk_size} attempts; finished chunks are kept in {parts}")
     finally:
         chunks.close()
+        if stop is not None:
+            stop()
         bar.close()
     collect_s = time.perf_counter() - t0
 
@@ -345,7 +362,7 @@ def _collect(job: _Job, out_path: str | os.PathLike, target: int, workers: int, 
     writer = PickPlaceWriter(out_path, {"kind": job.kind, "task": job.task, "seed": job.seed,
                                         "settings": job.settings(), "config": job.config.describe(),
                                         "policy": job.settings()["policy"], "chunk_size": job.chunk_size,
-                                        "rng": RNG_SCHEME, "spec": "pickplace.md §5, §7"})
+                                        "rng": RNG_SCHEME, "protocol": "docs/protocol.md §P5, §P7"})
     remaining = target
     fallback_boxes = visible_boxes = picks = failed = 0
     try:
@@ -377,11 +394,11 @@ def _collect(job: _Job, out_path: str | os.PathLike, target: int, workers: int, 
         attempts = sum(s["attempts"] for s in used)
         fresh = [s for s in used if not s["resumed"]]
         fresh_actions = sum(s["actions_taken"] for s in fresh)
-        success = writer.f["success"][()]
+        success = writer.read("success")
         stats = {
             "attempts": attempts, "episodes": n_ep, "transitions": n_tr, "states": writer.counts["states"],
             "dropped": dict(sorted(dropped.items())), "success_fraction": float(success.mean()) if n_ep else 0.0,
-            "mean_episode_length": n_tr / max(n_ep, 1), "invalid_episodes": int(writer.f["invalid"][()].sum()),
+            "mean_episode_length": n_tr / max(n_ep, 1), "invalid_episodes": int(writer.read("invalid").sum()),
             "failed_grasps": failed, "picks": picks, "fallback_boxes": fallback_boxes,
             "fallback_fraction": fallback_boxes / max(visible_boxes, 1),
             "chunks": len(used), "resumed_chunks": len(used) - len(fresh), "workers": int(workers),
@@ -390,7 +407,7 @@ def _collect(job: _Job, out_path: str | os.PathLike, target: int, workers: int, 
             "transitions_per_s": sum(sum(s["lengths"]) for s in fresh) / collect_s if fresh else 0.0,
         }
         if job.kind == "train":
-            stats["expert_fraction"] = float(writer.f["expert"][()].mean()) if n_tr else 0.0
+            stats["expert_fraction"] = float(writer.read("expert").mean()) if n_tr else 0.0
         else:  # success of the noiseless plan over the attempts that had one (used chunks, all attempts)
             planned = attempts - dropped.get("no_plan", 0)
             stats["plan_success_fraction"] = sum(len(s["lengths"]) for s in used) / max(planned, 1)
@@ -408,7 +425,7 @@ def collect_pickplace_train(out_path: str | os.PathLike, transitions: int = 200_
                             workers: int = 1, *, policy: NoisyDataPolicy | None = None,
                             config: C.PickPlaceConfig | None = None, chunk_size: int = CHUNK_SIZE["train"],
                             progress: bool = True, keep_parts: bool = False) -> dict[str, Any]:
-    """Collect the tower-of-4 training set (spec §7): ``transitions`` noisy-expert transitions.
+    """Collect the tower-of-4 training set (protocol §P7): ``transitions`` noisy-expert transitions.
 
     Args:
         out_path: the HDF5 file; chunks go to ``<out_path>.parts/`` until the merge.
@@ -416,7 +433,7 @@ def collect_pickplace_train(out_path: str | os.PathLike, transitions: int = 200_
         seed: base seed of the attempt seeds.
         workers: processes; the file does not depend on it.
         policy: the data policy, default :class:`NoisyDataPolicy` (70 % expert, 1 cm noise).
-        config: env settings (default the spec's).
+        config: env settings (default those of docs/protocol.md §P11).
         chunk_size: attempts per chunk file, the unit of resuming (32 attempts take about a minute on one
             core); the data does not depend on it.
         progress: show a tqdm bar.
@@ -442,7 +459,7 @@ def collect_pickplace_demos(task: str, out_path: str | os.PathLike, episodes: in
                             workers: int = 1, *, config: C.PickPlaceConfig | None = None,
                             chunk_size: int = CHUNK_SIZE["demos"], progress: bool = True,
                             keep_parts: bool = False, max_attempts: int | None = None) -> dict[str, Any]:
-    """Collect ``episodes`` successful noiseless expert demos of ``task`` (spec §7 evaluation data).
+    """Collect ``episodes`` successful noiseless expert demos of ``task`` (protocol §P7 evaluation data).
 
     Failed demos and starts without a plan (row tasks blocked both ways) are skipped; their counts are in
     ``dropped`` and ``plan_success_fraction`` is the expert's success over the attempts with a plan. Seeds come from a stream of their own per task, disjoint from the training stream. Same

@@ -1,4 +1,4 @@
-"""Pick-and-place dataset files: the HDF5 layout, its atomic writer and its reader (spec §5, §7).
+"""Pick-and-place dataset files: the HDF5 layout, its atomic writer and its reader (protocol §P5, §P7).
 
 Layout (format ``actionbind-pickplace``, version 1): one HDF5 file per dataset, episodes stored back to back
 (ragged, no padding). ``S`` states, ``N`` transitions, ``E`` episodes; episode ``e`` owns states
@@ -29,12 +29,11 @@ Attributes: ``format``, ``format_version``, ``kind`` ("train" or "demos"), ``tas
 ``config`` (JSON of the env settings), ``policy``, ``chunk_size``, ``rng``, ``actionbind_version``,
 ``versions``, ``created`` and the collection statistics.
 
-Written by :mod:`actionbind.data.pickplace` (the collectors); read with :func:`load_pickplace`.
+Written by :mod:`actionbind.data.pickplace.collect` (the collectors); read with :func:`load_pickplace`.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from dataclasses import dataclass
@@ -45,7 +44,7 @@ import h5py
 import numpy as np
 
 from actionbind import __version__
-from actionbind.data.hdf5 import decode_attr, library_versions, open_dataset
+from actionbind.data.hdf5 import PartialFile, decode_attr, library_versions, open_dataset
 from actionbind.envs.pickplace import config as C
 from actionbind.envs.pickplace.observe import factored_state
 from actionbind.errors import ActionbindError
@@ -67,17 +66,20 @@ EPISODE_FIELDS = {"episode_start": ((), np.int64), "episode_length": ((), np.int
 ALL_FIELDS = {**STATE_FIELDS, **TRANSITION_FIELDS, **EPISODE_FIELDS}
 
 
-class PickPlaceWriter:
-    """Append blocks of the layout to ``<path>.partial``; ``close()`` renames it into place."""
+class PickPlaceWriter(PartialFile):
+    """Append blocks of the layout to ``<path>.partial``; ``close()`` renames it into place.
+
+    Args:
+        path: the final file.
+        attrs: file attributes beside the format's own.
+    """
 
     def __init__(self, path: str | os.PathLike, attrs: dict[str, Any]):
-        self.path = Path(path)
-        self.tmp = self.path.with_name(self.path.name + ".partial")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.f = h5py.File(self.tmp, "w")
+        super().__init__(path)
         for name, (shape, dtype) in ALL_FIELDS.items():
             rows = 256 if name in STATE_FIELDS else 4096
-            self.f.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype, chunks=(rows, *shape))
+            self._file.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype,
+                                      chunks=(rows, *shape))
         self.counts = {"states": 0, "transitions": 0, "episodes": 0}
         meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "env_id": ENV_ID,
                 "actionbind_version": __version__, "versions": library_versions(),
@@ -90,26 +92,11 @@ class PickPlaceWriter:
         for fields, count in groups:
             n = len(arrays[next(iter(fields))])
             for name in fields:
-                ds = self.f[name]
-                ds.resize(self.counts[count] + n, axis=0)
-                ds[self.counts[count]:] = arrays[name]
+                self._grow(name, self.counts[count], arrays[name])
             self.counts[count] += n
 
-    def set_attrs(self, **attrs: Any) -> None:
-        for k, v in attrs.items():
-            self.f.attrs[k] = json.dumps(v) if isinstance(v, (dict, list, tuple)) else v
-
-    def close(self) -> Path:
-        self.set_attrs(**self.counts)
-        self.f.close()
-        os.replace(self.tmp, self.path)
-        return self.path
-
-    def abort(self) -> None:
-        try:
-            self.f.close()
-        finally:
-            self.tmp.unlink(missing_ok=True)
+    def close(self, **final_attrs: Any) -> Path:
+        return super().close(**self.counts, **final_attrs)
 
 
 def open_pickplace(path: str | os.PathLike) -> h5py.File:
@@ -137,10 +124,8 @@ class PickPlaceData:
         return len(self.arrays["episode_start"])
 
     def normalized_actions(self) -> np.ndarray:
-        """float32 [N, 2]: actions mapped to [-1, 1] over the workspace (the model's Da = 2 input, spec §8)."""
-        (x0, x1), (y0, y1) = C.WORKSPACE
-        lo, hi = np.array([x0, y0]), np.array([x1, y1])
-        return ((self.arrays["actions"] - lo) / (hi - lo) * 2 - 1).astype(np.float32)
+        """float32 [N, 2]: actions mapped to [-1, 1] over the workspace (the model's Da = 2 input, protocol §P8)."""
+        return C.normalize_xy(self.arrays["actions"])
 
     def factored(self, states: np.ndarray | slice) -> np.ndarray:
         """float32 [n, 6, 14, 18, 18] model inputs of the given state indices."""

@@ -1,5 +1,5 @@
 """Fused CPU kernels for the hidden blocks of C-SWM's node, encoder and key MLPs (Kipf et al., 2020, §2.2; the
-key MLP is the action attention's, Biza et al., 2022, §3), made by ``torch.compile`` like :mod:`.fused`.
+key MLP is the action attention's, Biza et al., 2022, §3), made by ``torch.compile`` like :mod:`.edge`.
 
 A C-SWM MLP is Linear, ReLU, Linear, LayerNorm, ReLU, Linear. After the first Linear (computed by the caller,
 often from folded weights), :class:`MLPHidden` keeps the second Linear's matmul and its backward matmuls in
@@ -19,8 +19,9 @@ import math
 
 import torch
 
-from actionbind.models import fused
-from actionbind.models.fused import compiled, ln_input_grad, ln_stats, use_compiled, xhat_mask
+from actionbind.models import kernels as switch
+from actionbind.models.kernels import compiled, use_compiled
+from actionbind.models.kernels.layernorm import ln_input_grad, ln_stats, xhat_mask
 from actionbind.precision import compute_dtype
 
 
@@ -147,7 +148,7 @@ def mlp_hidden(mlp: torch.nn.Sequential, pre: torch.Tensor, kernels: str, full: 
     modules run."""
     _, _, lin2, norm, _, _ = mlp
     rows = pre.numel() // pre.shape[-1]
-    if use_compiled(kernels, pre, rows, fused.MIN_MLP_ROWS):
+    if use_compiled(kernels, pre, rows, switch.MIN_MLP_ROWS):
         dtype = compute_dtype(pre, pre.dtype)
         out_dtype = torch.float32 if full and dtype in (torch.bfloat16, torch.float16) else dtype
         out = MLPHidden.apply(pre.reshape(rows, -1), lin2.weight, lin2.bias, norm.weight, norm.bias, norm.eps,
@@ -191,7 +192,7 @@ def mlp_tail(mlp: torch.nn.Sequential, pre: torch.Tensor, kernels: str) -> torch
     :class:`MLPTail`; otherwise :func:`mlp_hidden` and an fp32 Linear (also its reference)."""
     _, _, lin2, norm, _, lin3 = mlp
     rows = pre.numel() // pre.shape[-1]
-    if lin3.out_features <= MAX_TAIL_OUT and use_compiled(kernels, pre, rows, fused.MIN_MLP_ROWS):
+    if lin3.out_features <= MAX_TAIL_OUT and use_compiled(kernels, pre, rows, switch.MIN_MLP_ROWS):
         out = MLPTail.apply(pre.reshape(rows, -1), lin2.weight, lin2.bias, norm.weight, norm.bias, lin3.weight,
                             lin3.bias, norm.eps, compute_dtype(pre, pre.dtype))  # [N, D]
         return out.view(*pre.shape[:-1], -1)
@@ -232,7 +233,7 @@ def mlp_dot(mlp: torch.nn.Sequential, pre: torch.Tensor, q: torch.Tensor, kernel
     q, through :class:`MLPDot` for large CPU training batches with compiled kernels."""
     _, _, lin2, norm, _, _ = mlp
     B, K, H = pre.shape
-    if use_compiled(kernels, pre, B * K, fused.MIN_MLP_ROWS):
+    if use_compiled(kernels, pre, B * K, switch.MIN_MLP_ROWS):
         return MLPDot.apply(pre, q.float(), lin2.weight, lin2.bias, norm.weight, norm.bias, norm.eps,
                             compute_dtype(pre, pre.dtype))
     h = mlp_hidden(mlp, pre, kernels, full=True)                 # [B, K, H]

@@ -3,14 +3,15 @@
 import pytest
 import torch
 
-from actionbind.models import fused, fused_mlp
-from tests.models.test_fused import needs_compiler, perturbed_gnn, rel
+from actionbind.models import kernels as switch
+from actionbind.models.kernels import mlp as kmlp
+from tests.models.kernels.test_edge import needs_compiler, perturbed_gnn, rel
 
 
 @needs_compiler
 @pytest.mark.parametrize("autocast", [False, True])
 def test_compiled_mlp_hidden_matches_eager(autocast, monkeypatch):
-    monkeypatch.setattr(fused, "MIN_MLP_ROWS", 0)
+    monkeypatch.setattr(switch, "MIN_MLP_ROWS", 0)
     torch.manual_seed(0)
     net = torch.nn.Sequential(*perturbed_gnn(2, H=96).node)       # a C-SWM mlp with trained-looking LayerNorm
     pre = torch.randn(6, 5, 96, requires_grad=True)
@@ -18,7 +19,7 @@ def test_compiled_mlp_hidden_matches_eager(autocast, monkeypatch):
     out = []
     for kernels in ("eager", "compiled"):
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-            h = fused_mlp.mlp_hidden(net, pre, kernels, full=True)
+            h = kmlp.mlp_hidden(net, pre, kernels, full=True)
         assert h.dtype == torch.float32 and h.shape == (6, 5, 96)
         grads = torch.autograd.grad((h * w).sum(), [pre] + list(net[2:4].parameters()))
         out.append((h, grads))
@@ -33,7 +34,7 @@ def test_compiled_mlp_hidden_matches_eager(autocast, monkeypatch):
 @pytest.mark.parametrize("autocast", [False, True])
 @pytest.mark.parametrize("B", [6, 7])                           # 30 rows: blocks of 2; 35 rows: blocks of 1
 def test_compiled_mlp_tail_matches_eager(autocast, B, monkeypatch):
-    monkeypatch.setattr(fused, "MIN_MLP_ROWS", 0)
+    monkeypatch.setattr(switch, "MIN_MLP_ROWS", 0)
     torch.manual_seed(0)
     net = torch.nn.Sequential(*perturbed_gnn(2, H=96).node)       # ends in a D = 2 Linear: the fused tail
     pre = torch.randn(B, 5, 96, requires_grad=True)
@@ -41,7 +42,7 @@ def test_compiled_mlp_tail_matches_eager(autocast, B, monkeypatch):
     out = []
     for kernels in ("eager", "compiled"):
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-            y = fused_mlp.mlp_tail(net, pre, kernels)
+            y = kmlp.mlp_tail(net, pre, kernels)
         assert y.dtype == torch.float32 and y.shape == (B, 5, 2)
         grads = torch.autograd.grad((y * w).sum(), [pre] + list(net[2:].parameters()))
         out.append((y, grads))
@@ -54,7 +55,7 @@ def test_compiled_mlp_tail_matches_eager(autocast, B, monkeypatch):
 @needs_compiler
 @pytest.mark.parametrize("autocast", [False, True])
 def test_compiled_mlp_dot_matches_eager(autocast, monkeypatch):
-    monkeypatch.setattr(fused, "MIN_MLP_ROWS", 0)
+    monkeypatch.setattr(switch, "MIN_MLP_ROWS", 0)
     torch.manual_seed(0)
     net = torch.nn.Sequential(*perturbed_gnn(2, H=96).edge)      # any C-SWM mlp: only its hidden block is used
     pre = torch.randn(7, 5, 96, requires_grad=True)
@@ -63,7 +64,7 @@ def test_compiled_mlp_dot_matches_eager(autocast, monkeypatch):
     out = []
     for kernels in ("eager", "compiled"):
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-            y = fused_mlp.mlp_dot(net, pre, q, kernels)
+            y = kmlp.mlp_dot(net, pre, q, kernels)
         assert y.dtype == torch.float32 and y.shape == (7, 5)
         grads = torch.autograd.grad((y * w).sum(), [pre, q] + list(net[2:4].parameters()))
         out.append((y, grads))
@@ -76,10 +77,10 @@ def test_compiled_mlp_dot_matches_eager(autocast, monkeypatch):
 def test_wide_mlp_tail_uses_the_hidden_kernel(monkeypatch):
     def boom(*a, **k):
         raise AssertionError("fused tail used")
-    monkeypatch.setattr(fused, "MIN_MLP_ROWS", 0)
-    monkeypatch.setattr(fused_mlp.MLPTail, "apply", boom)
+    monkeypatch.setattr(switch, "MIN_MLP_ROWS", 0)
+    monkeypatch.setattr(kmlp.MLPTail, "apply", boom)
     calls = []
-    monkeypatch.setattr(fused_mlp, "mlp_hidden", lambda *a, **k: calls.append(1) or torch.zeros(3, 64))
+    monkeypatch.setattr(kmlp, "mlp_hidden", lambda *a, **k: calls.append(1) or torch.zeros(3, 64))
     net = torch.nn.Sequential(*perturbed_gnn(2, H=64).edge)      # ends in a 64-wide Linear
-    y = fused_mlp.mlp_tail(net, torch.randn(3, 64, requires_grad=True), "compiled")
+    y = kmlp.mlp_tail(net, torch.randn(3, 64, requires_grad=True), "compiled")
     assert calls and y.shape == (3, 64)

@@ -1,9 +1,10 @@
-"""Evaluation driver: multi-step ranking (Hits@k, MRR) and slot correlation of a trained run.
+"""Evaluation of a grid-world or Atari run: multi-step ranking (Hits@k, MRR), slot correlation, slot fit and
+binding accuracy.
 
 For each horizon h the source is obs_0 of every eval episode, the model rolls out the ground-truth actions
 a_0..a_{h-1} (hard attention re-selects its slot at every step), and the target is the encoding of obs_h.
 One rollout to the largest horizon serves all horizons; targets and the slot-correlation states come from one
-encoding of every frame. Ranking is over the whole eval set (``cswm.md`` §11-12).
+encoding of every frame. Ranking is over the whole eval set (``docs/protocol.md``, evaluation).
 """
 
 from __future__ import annotations
@@ -15,8 +16,9 @@ from typing import Sequence
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
-from actionbind.data.datasets import PathSet
+from actionbind.data.datasets import PathSet, check_fits
 from actionbind.data.hdf5 import load_episodes
 from actionbind.errors import ActionbindError
 from actionbind.metrics.binding import assign_slots, binding_accuracy, slot_object_fit
@@ -24,13 +26,13 @@ from actionbind.metrics.correlation import slot_correlation
 from actionbind.metrics.ranking import duplicate_pairs, positive_ranks, ranking_metrics
 from actionbind.models.world_model import WorldModel
 from actionbind.precision import autocast, resolve_device, resolve_precision, tune_cpu_allocator
-from actionbind.train import check_data_fits
 from actionbind import runs
 
 
 @torch.no_grad()
-def encode_all(model: WorldModel, paths: PathSet, batch: int, device, precision: str) -> torch.Tensor:
-    """Slots of every observation of every episode: [E, T+1, K, D] fp32 on the CPU."""
+def encode_all(model: WorldModel, paths: PathSet, batch: int, device, precision: str,
+               bar: tqdm | None = None) -> torch.Tensor:
+    """Slots of every observation of every episode: [E, T+1, K, D] fp32 on the CPU (``bar`` counts frames)."""
     E, T = paths.num_episodes, paths.steps
     out = torch.empty(E, T + 1, model.cfg.num_slots, model.cfg.embed_dim)
     for s in range(0, E, batch):
@@ -38,6 +40,8 @@ def encode_all(model: WorldModel, paths: PathSet, batch: int, device, precision:
         for t in range(T + 1):
             with autocast(device, precision):
                 out[s:s + len(ep), t] = model.encode(paths.obs(ep, t).to(device)).float().cpu()
+            if bar is not None:
+                bar.update(len(ep))
     return out
 
 
@@ -62,7 +66,7 @@ def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] =
              ks: Sequence[int] = (1, 5, 10), dedup: str = "none", ties: str = "optimistic", negatives: int = 0,
              correlation: bool = True, batch: int = 1000, device: str = "auto", precision: str = "fp32",
              embeddings: str | Path | None = None, weights: str = "model.safetensors",
-             save: bool = True) -> dict:
+             save: bool = True, progress: bool = True) -> dict:
     """Evaluate a run folder on an eval dataset; returns (and saves to ``eval.json``) the results."""
     t0 = time.perf_counter()
     dev = resolve_device(device)
@@ -72,7 +76,7 @@ def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] =
     model, cfg = runs.load_model(run_dir, weights, device=str(dev))
     ep = load_episodes(data)
     paths = PathSet(ep, cfg.action_encoding)
-    check_data_fits(cfg, paths.channels, paths.action_dim, ep.frames.shape[-2], str(data))
+    check_fits(cfg.model, paths.channels, paths.action_dim, ep.frames.shape[-2], cfg.action_encoding, str(data))
     if max(horizons) > paths.steps:
         raise ActionbindError(f"{data}: episodes have {paths.steps} steps, horizon {max(horizons)} requested")
     if dedup != "none" and paths.state_ids is None:
@@ -82,7 +86,9 @@ def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] =
     raw_actions = ep.actions                                           # [E, T]
     del ep
 
-    z_all = encode_all(model, paths, batch, dev, prec)                # [E, T+1, K, D]
+    with tqdm(total=paths.num_episodes * (paths.steps + 1), desc=f"encode {Path(data).name}", unit=" frames",
+              disable=not progress, leave=False) as bar:
+        z_all = encode_all(model, paths, batch, dev, prec, bar)       # [E, T+1, K, D]
     t_enc = time.perf_counter() - t0
     preds = rollout_all(model, z_all[:, 0], paths.actions, horizons, batch, dev, prec)
     results: dict = {"run": str(run_dir), "data": str(data), "episodes": paths.num_episodes, "dedup": dedup,
@@ -107,7 +113,8 @@ def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] =
         arrays.update({f"target_{h}": z_all[:, h].numpy() for h in horizons})
         if ids_all is not None:
             arrays["state_ids"] = ids_all
-        _save_npz(embeddings, arrays)
+        path = Path(embeddings)
+        runs.atomic_save_npz(path if path.suffix == ".npz" else path.with_suffix(".npz"), arrays)
     if save:
         runs.atomic_write_text(Path(run_dir) / "eval.json", json.dumps(results, indent=2))
         runs.append_jsonl(Path(run_dir) / "metrics.jsonl", {"eval": results})
@@ -149,47 +156,3 @@ def slot_binding(model: WorldModel, z_all: torch.Tensor, actions: torch.Tensor, 
         if acted.max() < J:
             out["binding"] = binding_accuracy(alpha.reshape(-1, K).numpy(), acted, slot_of_object)
     return out
-
-
-def _save_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
-    path = Path(path)
-    if path.suffix != ".npz":
-        path = path.with_suffix(".npz")
-
-    def w(tmp: str) -> None:
-        with open(tmp, "wb") as f:
-            np.savez_compressed(f, **arrays)
-    runs.atomic_write(path, w)
-
-
-def format_table(rows: dict[str, dict], horizons: Sequence[int] = (1, 5, 10)) -> str:
-    """A plain-text table of Hits@1 / MRR (in %) per horizon and slot correlation, one row per result."""
-    head = ["model"] + [f"{h}-step {m}" for h in horizons for m in ("H@1", "MRR")] + ["slot corr."]
-    lines = [head]
-    for name, r in rows.items():
-        cells = [name]
-        for h in horizons:
-            hr = r["horizons"].get(str(h), {})
-            cells += [f"{100 * hr['hits@1']:.1f}" if hr else "-", f"{100 * hr['mrr']:.1f}" if hr else "-"]
-        sc = r.get("slot_correlation")
-        cells.append("-" if sc is None else f"{sc:.2f}")
-        lines.append(cells)
-    widths = [max(len(row[i]) for row in lines) for i in range(len(head))]
-    fmt = lambda row: "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(row, widths)))
-    return "\n".join([fmt(lines[0]), "  ".join("-" * w for w in widths)] + [fmt(r) for r in lines[1:]])
-
-
-def evaluate_run(run_dir: str | Path) -> dict | None:
-    """The end-of-training evaluation of a run folder on its config's ``eval_data`` (grid worlds and Atari:
-    :func:`evaluate` with the config's dedup; pick and place: the factored evaluation), or None when the
-    config names no eval data."""
-    cfg, _ = runs.load_config(run_dir)
-    if not cfg.eval_data:
-        return None
-    if not Path(cfg.eval_data).exists():
-        raise ActionbindError(f"eval data {cfg.eval_data} of run {run_dir} not found")
-    if cfg.model_kind == "fwm":
-        from actionbind.evaluate_fwm import evaluate_fwm
-
-        return evaluate_fwm(run_dir, (cfg.eval_data,), device=cfg.device)
-    return evaluate(run_dir, cfg.eval_data, dedup=cfg.eval_dedup, device=cfg.device)

@@ -1,5 +1,6 @@
-"""Fused CPU kernels for C-SWM's edge MLP (Kipf et al., 2020, §2.2), made by ``torch.compile``, and the switch
-that picks compiled or eager kernels for a model (the other MLPs' kernels are in :mod:`.fused_mlp`).
+"""Compiled CPU kernels for C-SWM's edge MLP (Kipf et al., 2020, §2.2) and the small encoder's patch gather,
+made by ``torch.compile`` (the switch is :mod:`actionbind.models.kernels`; the other MLPs' kernels are in
+:mod:`.mlp`).
 
 The edge MLP runs on all K(K-1) ordered slot pairs: at batch 1024 and K = 5 its hidden tensors are
 [20480, 512]. The matmuls on them are fast (oneDNN, AMX in bf16), but eager PyTorch runs every elementwise
@@ -23,47 +24,18 @@ the sum over senders is a sum over dim 1 and the sender gradient a sum of K-1 ro
 Maths and parameters are those of :meth:`TransitionGNN.edge_hidden_sum`'s eager path, which stays the
 reference (tests compare losses and gradients). Statistics run in fp32 whatever the compute dtype.
 
-Compilation needs a C++ compiler; :func:`compiled_kernels_available` probes once and the model falls back to the
-eager path where it fails. Shapes are static, so each new batch size compiles once (cached on disk by Inductor);
-batches under :data:`MIN_EDGES` edges stay eager.
+Batches under :data:`~actionbind.models.kernels.MIN_EDGES` edges stay eager.
 """
 
 from __future__ import annotations
 
-import functools
-import warnings
-
 import torch
 
-from actionbind.errors import ActionbindError
-
-
-MIN_EDGES = 8192
-"""Batches with fewer edges (B * K * (K - 1)) stay eager: little to gain, and every new shape compiles."""
-MIN_MLP_ROWS = 2048
-"""Smaller inputs run the MLP blocks of :mod:`.fused_mlp` eagerly."""
-MIN_PATCH_BATCH = 256
-"""Smaller batches gather the small encoder's patches eagerly (same reason)."""
+from actionbind.models.kernels import compiled
+from actionbind.models.kernels.layernorm import ln_input_grad, ln_stats, xhat_mask
 
 
 # -- the kernels (plain functions: torch.compile fuses each into one or two loops) ------------------
-def ln_stats(uf: torch.Tensor, eps: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-row mean and 1/std [..., 1] of fp32 rows [..., H] (LayerNorm's biased variance)."""
-    mean = uf.mean(-1, keepdim=True)
-    return mean, torch.rsqrt((uf - mean).square().mean(-1, keepdim=True) + eps)
-
-
-def xhat_mask(u: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor):
-    """Normalised rows xhat (fp32) and where the ReLU after the LayerNorm lets the gradient through."""
-    xhat = (u.float() - mean) * rstd
-    return xhat, xhat * gamma + beta > 0
-
-
-def ln_input_grad(dx: torch.Tensor, xhat: torch.Tensor, rstd: torch.Tensor) -> torch.Tensor:
-    """LayerNorm's input gradient from dx = d(output) * gamma."""
-    return rstd * (dx - dx.mean(-1, keepdim=True) - xhat * (dx * xhat).mean(-1, keepdim=True))
-
-
 def _pairs_forward(P: torch.Tensor, Q: torch.Tensor, send: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
     """P, Q [B, K, H] fp32 -> h1 = relu(P_recv + Q_send) [B, S, K, H] in ``dtype``."""
     B, K, H = P.shape
@@ -118,85 +90,9 @@ def _patches(obs: torch.Tensor, k: int, dtype: torch.dtype) -> torch.Tensor:
     return p.contiguous().reshape(B, H // k, W // k, C * k * k)
 
 
-RECOMPILE_LIMIT = 64
-"""Shapes and dtypes each kernel may be built for in one process. Dynamo's default (8) would, past that, run the
-kernel as eager Python (about 10x slower) without an error: a process that trains at many batch sizes would
-slow down silently."""
-
-
-_LIMIT = "recompile_limit" if hasattr(torch._dynamo.config, "recompile_limit") else "cache_size_limit"  # older name
-
-
-@functools.cache
-def compiled(fn):
-    """``fn`` built by Inductor for static shapes (one build per shape, dtype and constant argument, cached on
-    disk), allowed :data:`RECOMPILE_LIMIT` builds."""
-    kernel = torch.compile(fn, dynamic=False)
-
-    @functools.wraps(fn)
-    def run(*args):
-        config = torch._dynamo.config         # set and restored by hand: config.patch cost 25 us a call, this 5
-        default = getattr(config, _LIMIT)
-        setattr(config, _LIMIT, RECOMPILE_LIMIT)
-        try:
-            return kernel(*args)
-        finally:
-            setattr(config, _LIMIT, default)
-    return run
-
-
 def patches(obs: torch.Tensor, k: int, dtype: torch.dtype) -> torch.Tensor:
     """:func:`_patches` as one compiled gather-and-cast kernel (~3x faster than eager's strided copy here)."""
     return compiled(_patches)(obs, k, dtype)
-
-
-@functools.cache
-def compiled_kernels_available() -> bool:
-    """Whether torch.compile can build CPU kernels here (needs a working C++ compiler); probed once."""
-    try:
-        x = torch.randn(2, 4, 3, 8)
-        compiled(_pairs_backward)(x, x)
-        return True
-    except Exception as e:  # noqa: BLE001 - any compiler/toolchain failure means "use the eager path"
-        warnings.warn(f"torch.compile is not usable here ({type(e).__name__}: {str(e).splitlines()[0][:200]}); "
-                      "using eager kernels", stacklevel=2)
-        return False
-
-
-def resolve_kernels(requested: str, device: torch.device) -> str:
-    """The kernels actually used: ``compiled`` or ``eager`` (see ``TrainConfig.kernels``)."""
-    if requested not in ("auto", "compiled", "eager"):
-        raise ActionbindError(f"kernels must be auto, compiled or eager, got {requested!r}")
-    if requested == "eager" or (requested == "auto" and device.type != "cpu"):
-        return "eager"
-    if device.type != "cpu":
-        raise ActionbindError("kernels=compiled is for CPU training; use auto or eager on CUDA")
-    if compiled_kernels_available():
-        return "compiled"
-    if requested == "compiled":
-        raise ActionbindError("kernels=compiled, but torch.compile cannot build CPU kernels here "
-                              "(is a C++ compiler installed?); use --kernels eager")
-    return "eager"
-
-
-def use_compiled(kernels: str, x: torch.Tensor, size: int, minimum: int) -> bool:
-    """Whether a compiled kernel runs on ``x``: compiled kernels chosen, a CPU tensor, autograd recording (a
-    training step) and ``size`` (edges, rows or images) at least ``minimum``."""
-    return kernels == "compiled" and x.device.type == "cpu" and torch.is_grad_enabled() and size >= minimum
-
-
-def engages(batch: int, num_slots: int, patch_encoder: bool = True) -> bool:
-    """Whether a C-SWM training batch of this size reaches any compiled kernel's size threshold
-    (``patch_encoder``: the encoder gathers patches, as the small one does)."""
-    return ((patch_encoder and batch >= MIN_PATCH_BATCH) or batch * num_slots >= MIN_MLP_ROWS
-            or batch * num_slots * (num_slots - 1) >= MIN_EDGES)
-
-
-def set_kernels(model: torch.nn.Module, kernels: str) -> None:
-    """Switch every transition GNN and encoder inside ``model`` to ``compiled`` or ``eager`` kernels."""
-    for m in model.modules():
-        if hasattr(m, "kernels"):
-            m.kernels = kernels
 
 
 def shift_senders(K: int, device: torch.device | None = None) -> torch.Tensor:

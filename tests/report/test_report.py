@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from actionbind import presets, report, results
+from actionbind.report import tables
 from actionbind.errors import ActionbindError
 
 
@@ -30,14 +31,14 @@ def fake_record(row, seed, h1, corr=0.05, preset=None, binding=None, loss0=1.0):
                                                 (0.98, 1.0, 0.0, "out"), (float("nan"), 1.0, 0.1, "n/a")])
 def test_agreement(ours, mean, std, mark):
     res = 0.005 if mean == 1.0 else 0.05
-    assert report.agreement(ours, mean, std, res) == mark
+    assert tables.agreement(ours, mean, std, res) == mark
 
 
 def test_ci95_against_the_t_table():
     v = [1.0, 2.0, 3.0, 4.0]
-    m, hw = report.ci95(v)
+    m, hw = tables.ci95(v)
     assert m == 2.5 and hw == pytest.approx(3.182 * np.std(v, ddof=1) / 2)
-    assert math.isnan(report.ci95([1.0])[1])
+    assert math.isnan(tables.ci95([1.0])[1])
 
 
 def test_table1_cells_and_paper_row(tmp_path):
@@ -46,7 +47,7 @@ def test_table1_cells_and_paper_row(tmp_path):
         results.write_record(tmp_path / "res", r)
     loaded = results.load_records([tmp_path / "res"])
     assert [r["seed"] for r in loaded] == [0, 1, 2]
-    md = report.table1_markdown(report.group(loaded))
+    md = tables.table1_markdown(tables.group(loaded))
     ours, paper = md.splitlines()[2], md.splitlines()[3]
     assert ours.startswith("| shapes-hard (ours) | 3 | 98.0 ± 2.0 (1σ)")
     assert paper.startswith("| shapes-hard (paper) | 20 | 98.7 ± 5.3 | 99.1 ± 3.6")
@@ -78,9 +79,9 @@ def test_fig1_from_pickplace_records(tmp_path):
             r = fake_record(f"pickplace-soft-l{L}", s, 0.0)
             r["eval"] = {"zero_shot": {"position": {"rmse": 1.0 + L + s}, "ranking": {"3cm": {"hits@1": 0.5}}}}
             recs.append(r)
-    pts = report.fig1_points(report.group(recs))
+    pts = tables.fig1_points(tables.group(recs))
     assert pts["soft"][2]["rmse"] == [3.0, 4.0, 5.0] and pts["soft"][1]["hits"] == [50.0] * 3
-    md = report.fig1_markdown(pts)
+    md = tables.fig1_markdown(pts)
     assert "| soft | 2 | 3 | 4.00 ± 2.48 | 50.0 ± 0.00 | 1.36 / 96.3 |" in md
     text = report.build_report(recs, tmp_path / "figs", "figs")
     assert (tmp_path / "figs/fig1.png").exists() and "## Fig. 1" in text

@@ -1,19 +1,20 @@
 """The compiled edge kernels, the kernel switch and the folded attention keys against the eager paths they
-replace (the MLP kernels: test_fused_mlp.py)."""
+replace (the MLP kernels: test_mlp.py)."""
 
 import pytest
 import torch
 
 from actionbind.config import ModelConfig
 from actionbind.errors import ActionbindError
-from actionbind.models import fused, fused_mlp
+from actionbind.models import kernels
+from actionbind.models.kernels import edge, mlp as kmlp
 from actionbind.models.attention import ActionAttention
 from actionbind.models.gnn import TransitionGNN
 from actionbind.models.loss import contrastive_loss
 from actionbind.models.world_model import WorldModel
 from tests.models.test_models import batch
 
-needs_compiler = pytest.mark.skipif(not fused.compiled_kernels_available(),
+needs_compiler = pytest.mark.skipif(not kernels.compiled_kernels_available(),
                                     reason="torch.compile cannot build CPU kernels on this machine")
 
 
@@ -43,7 +44,7 @@ def rel(a, b):
 @needs_compiler
 @pytest.mark.parametrize("K", [2, 3, 5])
 def test_compiled_edge_sum_matches_eager_fp32(K, monkeypatch):
-    monkeypatch.setattr(fused, "MIN_EDGES", 0)
+    monkeypatch.setattr(kernels, "MIN_EDGES", 0)
     g = perturbed_gnn(K)
     z = torch.randn(7, K, 2, requires_grad=True)
     ref, ref_grads = edge_sum_and_grads(g, z, "eager")
@@ -55,7 +56,7 @@ def test_compiled_edge_sum_matches_eager_fp32(K, monkeypatch):
 
 @needs_compiler
 def test_compiled_edge_sum_under_bf16_stays_close_to_fp32(monkeypatch):
-    monkeypatch.setattr(fused, "MIN_EDGES", 0)
+    monkeypatch.setattr(kernels, "MIN_EDGES", 0)
     g = perturbed_gnn(5, H=128)
     z = torch.randn(16, 5, 2, requires_grad=True)
     ref, ref_grads = edge_sum_and_grads(g, z, "eager")
@@ -67,7 +68,7 @@ def test_compiled_edge_sum_under_bf16_stays_close_to_fp32(monkeypatch):
 
 def compile_everything(monkeypatch):
     for name in ("MIN_EDGES", "MIN_MLP_ROWS", "MIN_PATCH_BATCH"):
-        monkeypatch.setattr(fused, name, 0)
+        monkeypatch.setattr(kernels, name, 0)
 
 
 @needs_compiler
@@ -81,8 +82,8 @@ def test_compiled_kernels_give_the_same_hard_attention_loss_and_gradients(uint8,
     if uint8:
         obs, nxt = (obs * 255).to(torch.uint8), (nxt * 255).to(torch.uint8)
     results = []
-    for kernels in ("eager", "compiled"):
-        fused.set_kernels(model, kernels)
+    for mode in ("eager", "compiled"):
+        kernels.set_kernels(model, mode)
         model.zero_grad()
         loss, _ = contrastive_loss(model, obs, a, nxt, perm)
         loss.backward()
@@ -99,7 +100,7 @@ def test_compiled_kernels_give_the_same_hard_attention_loss_and_gradients(uint8,
 def test_compiled_patch_gather_matches_eager(dtype):
     x = torch.randint(0, 256, (3, 2, 20, 30)).to(dtype)
     ref = x.reshape(3, 2, 2, 10, 3, 10).permute(0, 2, 4, 1, 3, 5).reshape(3, 2, 3, 200).to(torch.bfloat16)
-    out = fused.patches(x, 10, torch.bfloat16)
+    out = edge.patches(x, 10, torch.bfloat16)
     assert out.shape == (3, 2, 3, 200) and out.is_contiguous()
     assert torch.equal(out, ref)
 
@@ -111,29 +112,29 @@ def test_compiled_kernels_have_their_own_recompile_limit(monkeypatch):
     def double(x):
         return x * 2
 
-    kernel = fused.compiled(double)
-    monkeypatch.setattr(fused, "RECOMPILE_LIMIT", 1)
+    kernel = kernels.compiled(double)
+    monkeypatch.setattr(kernels, "RECOMPILE_LIMIT", 1)
     assert torch.equal(kernel(torch.ones(3)), torch.full((3,), 2.0))
     with pytest.raises(Exception, match="recompile_limit|RecompileLimit|cache_size_limit|CacheLimit"):
         kernel(torch.ones(4))
-    monkeypatch.setattr(fused, "RECOMPILE_LIMIT", 64)
-    assert fused.RECOMPILE_LIMIT > getattr(torch._dynamo.config, fused._LIMIT)
+    monkeypatch.setattr(kernels, "RECOMPILE_LIMIT", 64)
+    assert kernels.RECOMPILE_LIMIT > getattr(torch._dynamo.config, kernels._LIMIT)
     assert torch.equal(kernel(torch.ones(4)), torch.full((4,), 2.0))
 
 
 def test_small_batches_and_inference_stay_eager(monkeypatch):
     def boom(*a, **k):
         raise AssertionError("fused path used")
-    monkeypatch.setattr(fused.EdgeHiddenSum, "apply", boom)
-    monkeypatch.setattr(fused_mlp.MLPHidden, "apply", boom)
-    monkeypatch.setattr(fused_mlp.MLPTail, "apply", boom)
-    monkeypatch.setattr(fused_mlp.MLPDot, "apply", boom)
+    monkeypatch.setattr(edge.EdgeHiddenSum, "apply", boom)
+    monkeypatch.setattr(kmlp.MLPHidden, "apply", boom)
+    monkeypatch.setattr(kmlp.MLPTail, "apply", boom)
+    monkeypatch.setattr(kmlp.MLPDot, "apply", boom)
     g = perturbed_gnn(5)
     g.kernels = "compiled"
     z = torch.randn(4, 5, 2, requires_grad=True)                 # 80 edges < MIN_EDGES
     g.edge_hidden_sum(z)
     g.node_out(torch.randn(4, 5, 64, requires_grad=True))       # 20 rows < MIN_MLP_ROWS
-    monkeypatch.setattr(fused, "MIN_EDGES", 0)
+    monkeypatch.setattr(kernels, "MIN_EDGES", 0)
     with torch.no_grad():
         g.edge_hidden_sum(z)
     with pytest.raises(AssertionError, match="fused path used"):
@@ -142,31 +143,31 @@ def test_small_batches_and_inference_stay_eager(monkeypatch):
 
 def test_resolve_kernels(monkeypatch):
     cpu, cuda = torch.device("cpu"), torch.device("cuda")
-    assert fused.resolve_kernels("eager", cpu) == "eager"
-    assert fused.resolve_kernels("auto", cuda) == "eager"
+    assert kernels.resolve_kernels("eager", cpu) == "eager"
+    assert kernels.resolve_kernels("auto", cuda) == "eager"
     with pytest.raises(ActionbindError, match="kernels must be"):
-        fused.resolve_kernels("fast", cpu)
+        kernels.resolve_kernels("fast", cpu)
     with pytest.raises(ActionbindError, match="for CPU training"):
-        fused.resolve_kernels("compiled", cuda)
-    monkeypatch.setattr(fused, "compiled_kernels_available", lambda: False)
-    assert fused.resolve_kernels("auto", cpu) == "eager"
+        kernels.resolve_kernels("compiled", cuda)
+    monkeypatch.setattr(kernels, "compiled_kernels_available", lambda: False)
+    assert kernels.resolve_kernels("auto", cpu) == "eager"
     with pytest.raises(ActionbindError, match="C\\+\\+ compiler"):
-        fused.resolve_kernels("compiled", cpu)
-    monkeypatch.setattr(fused, "compiled_kernels_available", lambda: True)
-    assert fused.resolve_kernels("auto", cpu) == "compiled"
+        kernels.resolve_kernels("compiled", cpu)
+    monkeypatch.setattr(kernels, "compiled_kernels_available", lambda: True)
+    assert kernels.resolve_kernels("auto", cpu) == "compiled"
 
 
 def test_set_kernels_reaches_every_fused_module():
     model = WorldModel(ModelConfig(binding="soft", hidden=32))
-    fused.set_kernels(model, "compiled")
+    kernels.set_kernels(model, "compiled")
     assert model.gnn.kernels == model.encoder.kernels == model.attention.kernels == "compiled"
-    fused.set_kernels(model, "eager")
+    kernels.set_kernels(model, "eager")
     assert model.gnn.kernels == model.encoder.kernels == model.attention.kernels == "eager"
 
 
 def test_shift_layout_lists_every_ordered_pair_once():
     for K in (2, 3, 5, 7):
-        send = fused.shift_senders(K).view(K - 1, K)
+        send = edge.shift_senders(K).view(K - 1, K)
         pairs = {(int(i), int(send[s, i])) for s in range(K - 1) for i in range(K)}
         assert pairs == {(i, j) for i in range(K) for j in range(K) if i != j}
 
@@ -181,8 +182,9 @@ def test_folded_attention_keys_match_the_explicit_keys():
     a = torch.randn(9, 14)
     w = torch.randn(9, 5)
     out = []
-    for reference in (True, False):
-        alpha = att.weights(z, a, reference=reference)
+    for mode in ("reference", "eager"):
+        att.kernels = mode
+        alpha = att.weights(z, a)
         grads = torch.autograd.grad((alpha * w).sum(), [z] + list(att.parameters()), allow_unused=True)
         out.append((alpha, grads))
     (a0, g0), (a1, g1) = out

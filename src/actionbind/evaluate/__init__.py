@@ -1,0 +1,73 @@
+"""Evaluation of trained runs: :mod:`.gridworld` (grid worlds and Atari: ranking, slot correlation, slot fit,
+binding accuracy) and :mod:`.pickplace` (the factored model: position probe, action ranking, attention).
+
+:data:`EVALUATORS` maps a run's model kind to its evaluation; :func:`evaluate_run` is the end-of-training
+evaluation that ``train`` and ``sweep`` run.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from actionbind.config import EvalConfig, FWMEvalConfig
+from actionbind.errors import ActionbindError
+from actionbind import runs
+
+
+def _gridworld(run_dir, cfg):
+    from actionbind.evaluate.gridworld import evaluate
+
+    return evaluate(run_dir, cfg.eval_data, dedup=cfg.eval_dedup, device=cfg.device)
+
+
+def _pickplace(run_dir, cfg):
+    from actionbind.evaluate.pickplace import evaluate_fwm
+
+    return evaluate_fwm(run_dir, (cfg.eval_data,), device=cfg.device)
+
+
+EVALUATORS = {"cswm": _gridworld, "fwm": _pickplace}
+"""Model kind -> the evaluation of a run folder on its config's eval data, with the defaults of the paper."""
+
+
+def evaluate_run(run_dir: str | Path) -> dict | None:
+    """The end-of-training evaluation of a run folder on its config's ``eval_data`` (None when the config
+    names none)."""
+    cfg, _ = runs.load_config(run_dir)
+    if not cfg.eval_data:
+        return None
+    if not Path(cfg.eval_data).exists():
+        raise ActionbindError(f"eval data {cfg.eval_data} of run {run_dir} not found")
+    result = EVALUATORS[cfg.model.kind](run_dir, cfg)
+    runs.log_evaluation(run_dir, result)
+    return result
+
+
+EVAL_CONFIGS = {"cswm": EvalConfig, "fwm": FWMEvalConfig}
+"""Model kind -> the options of ``actionbind eval`` for such a run."""
+
+
+def evaluate_config(cfg: EvalConfig | FWMEvalConfig) -> dict:
+    """``actionbind eval``: evaluate ``cfg.run`` with the given options (the data default to the run's
+    ``eval_data``); returns the results, also saved in the run folder."""
+    train_cfg, _ = runs.load_config(cfg.run)
+    if isinstance(cfg, FWMEvalConfig):
+        from actionbind.evaluate.pickplace import evaluate_fwm
+
+        data = cfg.data or ((train_cfg.eval_data,) if train_cfg.eval_data else ())
+        if not data:
+            raise ActionbindError(f"no demo files: pass --data DEMOS.h5 [...] (the run {cfg.run} names none)")
+        return evaluate_fwm(cfg.run, data, probe_data=cfg.probe_data, probe_states=cfg.probe_states,
+                            probe_epochs=cfg.probe_epochs, probe_lr=cfg.probe_lr, probe_batch=cfg.probe_batch,
+                            probe_hidden=cfg.probe_hidden, ranking=cfg.ranking, eps_cm=cfg.eps_cm, copies=cfg.copies,
+                            max_tries=cfg.max_tries, simulate=cfg.simulate, attention_demos=cfg.attention_demos,
+                            seed=cfg.seed, weights=cfg.weights, batch=cfg.batch, device=cfg.device,
+                            negatives_cache=cfg.negatives_cache, workers=cfg.workers)
+    from actionbind.evaluate.gridworld import evaluate
+
+    data = cfg.data or train_cfg.eval_data
+    if not data:
+        raise ActionbindError(f"no eval dataset: pass --data (the run {cfg.run} names none)")
+    return evaluate(cfg.run, data, horizons=cfg.horizons, ks=cfg.ks, dedup=cfg.dedup, ties=cfg.ties,
+                    negatives=cfg.negatives, correlation=cfg.correlation, batch=cfg.batch, device=cfg.device,
+                    precision=cfg.precision, embeddings=cfg.embeddings or None, weights=cfg.weights)

@@ -1,0 +1,237 @@
+"""Tables of results: plain-text tables of one or a few evaluations (printed by ``train`` and ``eval``) and the
+Markdown tables of ``actionbind report`` (Table 1 beside the paper, binding accuracy, Fig. 1, per seed)."""
+
+from __future__ import annotations
+
+import math
+import re
+from typing import Sequence
+
+import numpy as np
+
+from actionbind import presets
+from actionbind.presets import PAPER_FIG1
+
+RESOLUTION = {"slot_correlation": 0.005}
+"""Half the paper's printed resolution, the floor of its std in the comparison (others: 0.05 points)."""
+T975 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
+        2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042]
+"""Student t 0.975 quantiles for 1..30 degrees of freedom (1.96 beyond)."""
+
+
+def format_table(rows: dict[str, dict], horizons: Sequence[int] = (1, 5, 10)) -> str:
+    """A plain-text table of Hits@1 / MRR (in %) per horizon and slot correlation, one row per result."""
+    head = ["model"] + [f"{h}-step {m}" for h in horizons for m in ("H@1", "MRR")] + ["slot corr."]
+    lines = [head]
+    for name, r in rows.items():
+        cells = [name]
+        for h in horizons:
+            hr = r["horizons"].get(str(h), {})
+            cells += [f"{100 * hr['hits@1']:.1f}" if hr else "-", f"{100 * hr['mrr']:.1f}" if hr else "-"]
+        sc = r.get("slot_correlation")
+        cells.append("-" if sc is None else f"{sc:.2f}")
+        lines.append(cells)
+    widths = [max(len(row[i]) for row in lines) for i in range(len(head))]
+    fmt = lambda row: "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(row, widths)))
+    return "\n".join([fmt(lines[0]), "  ".join("-" * w for w in widths)] + [fmt(r) for r in lines[1:]])
+
+
+def format_fwm(name: str, result: dict, preset: str = "") -> str:
+    """Per task: position RMSE (cm; headline, encoded states) and Hits@1 / MRR (%) per eps; the paper's Fig. 1."""
+    lines = [f"{name}  (RMSE cm: rollout t = 0..T / encoded states; ranking: Hits@1, MRR in %)",
+             f"  {'task':26s} {'RMSE':>8s} {'encoded':>8s}  ranking"]
+    rows = dict(result["tasks"])
+    if "zero_shot" in result:
+        rows["zero-shot (pooled)"] = result["zero_shot"]
+    for task, r in rows.items():
+        p = r["position"]
+        rk = "  ".join(f"{k}: H@1 {100 * v['hits@1']:.1f} MRR {100 * v['mrr']:.1f}"
+                       for k, v in r.get("ranking", {}).items() if "hits@1" in v)
+        lines.append(f"  {task:26s} {p['rmse']:8.2f} {p['rmse_encoded']:8.2f}  {rk}")
+    chk = result.get("one_step_train") or {}
+    if chk:
+        lines.append(f"  one-step fit on {chk['transitions']} training transitions (eval mode): squared latent error "
+                     f"{chk['model_sq_error']:.4f} vs {chk['no_change_sq_error']:.4f} for no change")
+    if preset in PAPER_FIG1:
+        rmse, hits = PAPER_FIG1[preset]
+        lines.append(f"  {'paper (Fig. 1, zero-shot)':26s} {rmse:8.2f} {'-':>8s}  H@1 {hits:.1f}")
+    return "\n".join(lines)
+
+
+def table1_values(evaluation: dict) -> list[float] | None:
+    """A grid-world/Atari evaluation as Table 1's columns (percent; slot correlation as is), or None."""
+    hz = evaluation.get("horizons")
+    if not hz:
+        return None
+    out = []
+    for h, metric in presets.TABLE1_COLUMNS:
+        if h == "corr":
+            out.append(float(evaluation.get("slot_correlation", float("nan"))))
+        else:
+            out.append(100 * float(hz[h][metric]) if h in hz else float("nan"))
+    return out
+
+
+def mean_std(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and sample std (ddof 1; NaN for a single value)."""
+    v = np.asarray(values, dtype=np.float64)
+    return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else float("nan")
+
+
+def ci95(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and half-width of the 95% Student-t confidence interval of the mean (NaN for one value)."""
+    m, s = mean_std(values)
+    n = len(values)
+    if n < 2:
+        return m, float("nan")
+    t = T975[n - 2] if n - 1 <= len(T975) else 1.96
+    return m, t * s / math.sqrt(n)
+
+
+def agreement(ours: float, paper_mean: float, paper_std: float, resolution: float = 0.05) -> str:
+    """'1σ' / '2σ' when our mean lies within 1 / 2 paper stds of the paper's mean, else 'out'."""
+    if math.isnan(ours):
+        return "n/a"
+    d = abs(ours - paper_mean) / max(paper_std, resolution)
+    return "1σ" if d <= 1 + 1e-9 else "2σ" if d <= 2 + 1e-9 else "out"
+
+
+def group(records: list[dict]) -> dict[str, list[dict]]:
+    rows: dict[str, list[dict]] = {}
+    for r in records:
+        rows.setdefault(r["row"], []).append(r)
+    return rows
+
+
+def _fmt(v: float, corr: bool) -> str:
+    return "-" if math.isnan(v) else (f"{v:.2f}" if corr else f"{v:.1f}")
+
+
+def hours(recs: list[dict]) -> tuple[float, float]:
+    wall = sum((r.get("train_seconds") or 0) + (r.get("eval_seconds") or 0) for r in recs) / 3600
+    core = sum(((r.get("train_seconds") or 0) + (r.get("eval_seconds") or 0))
+               * (r.get("metadata", {}).get("torch_threads") or 1) for r in recs) / 3600
+    return wall, core
+
+
+def table1_markdown(rows: dict[str, list[dict]]) -> str:
+    """Table 1: our mean ± std (n) beside the paper's, per cell with its agreement mark."""
+    head = ["row", "seeds", "1-step H@1", "1-step MRR", "5-step H@1", "5-step MRR", "10-step H@1", "10-step MRR",
+            "slot corr."]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row, recs in rows.items():
+        vals = [v for v in (table1_values(r["eval"]) for r in recs) if v is not None]
+        if not vals:
+            continue
+        base = recs[0]["preset"]
+        paper = presets.PAPER_TABLE1.get(base)
+        cells = []
+        for c, (col, metric) in enumerate(presets.TABLE1_COLUMNS):
+            m, s = mean_std([v[c] for v in vals])
+            corr = col == "corr"
+            cell = _fmt(m, corr) + ("" if math.isnan(s) else f" ± {_fmt(s, corr)}")
+            if paper:
+                cell += f" ({agreement(m, *paper[c], RESOLUTION.get(metric, 0.05))})"
+            cells.append(cell)
+        lines.append(f"| {row} (ours) | {len(vals)} | " + " | ".join(cells) + " |")
+        if paper:
+            env = base.split("-")[0]
+            pc = [f"{_fmt(m, col == 'corr')} ± {_fmt(s, col == 'corr')}"
+                  for (col, _), (m, s) in zip(presets.TABLE1_COLUMNS, paper)]
+            lines.append(f"| {base} (paper) | {presets.TABLE1_SEEDS.get(env, '?')} | " + " | ".join(pc) + " |")
+    return "\n".join(lines)
+
+
+def per_seed_markdown(rows: dict[str, list[dict]]) -> str:
+    head = ["row", "seed", "1-step H@1", "5-step H@1", "10-step H@1", "10-step MRR", "slot corr.", "binding acc.",
+            "weight on moved slot", "best epoch (loss)", "train h", "precision / kernels", "git"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row, recs in rows.items():
+        for r in recs:
+            v = table1_values(r["eval"])
+            if v is None:
+                continue
+            b = r["eval"].get("binding")
+            best = min(r["epochs"], key=lambda e: e["loss"]) if r["epochs"] else None
+            meta = r.get("metadata", {})
+            lines.append("| " + " | ".join([
+                row, str(r["seed"]), f"{v[0]:.1f}", f"{v[2]:.1f}", f"{v[4]:.1f}", f"{v[5]:.1f}", f"{v[6]:.2f}",
+                f"{100 * b['accuracy']:.1f}" if b else "-", f"{b['mean_weight']:.2f}" if b else "-",
+                f"{best['epoch']} ({best['loss']:.2e})" if best else "-", f"{(r.get('train_seconds') or 0) / 3600:.2f}",
+                f"{meta.get('precision', '?')} / {meta.get('kernels', '?')}", str(meta.get("git_revision", "?"))[:8],
+            ]) + " |")
+    return "\n".join(lines)
+
+
+def binding_markdown(rows: dict[str, list[dict]]) -> str:
+    head = ["row", "seeds", "binding accuracy (%)", "mean weight on the moved object's slot", "per seed (%)",
+            "slot fit R² (mean over slots)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row, recs in rows.items():
+        bs = [(r["seed"], r["eval"]["binding"], r["eval"].get("slot_fit")) for r in recs if r["eval"].get("binding")]
+        if not bs:
+            continue
+        acc = mean_std([100 * b["accuracy"] for _, b, _ in bs])
+        w = mean_std([b["mean_weight"] for _, b, _ in bs])
+        fits = [float(np.mean(f["r2_assigned"])) for _, _, f in bs if f]
+        lines.append(f"| {row} | {len(bs)} | {acc[0]:.1f}" + ("" if math.isnan(acc[1]) else f" ± {acc[1]:.1f}")
+                     + f" | {w[0]:.2f}" + ("" if math.isnan(w[1]) else f" ± {w[1]:.2f}") + " | "
+                     + ", ".join(f"{s}: {100 * b['accuracy']:.1f}" for s, b, _ in bs) + " | "
+                     + (f"{np.mean(fits):.2f}" if fits else "-") + " |")
+    return "\n".join(lines) if len(lines) > 2 else ""
+
+
+def fig1_points(rows: dict[str, list[dict]]) -> dict[str, dict[int, dict]]:
+    """Pick-and-place rows as {model: {L: {rmse: [...], hits: [...]}}} from the zero-shot pooled results."""
+    out: dict[str, dict[int, dict]] = {}
+    for row, recs in rows.items():
+        m = re.fullmatch(r"pickplace-(fwm|soft)-l(\d)", recs[0]["preset"])
+        if not m:
+            continue
+        for r in recs:
+            zs = r["eval"].get("zero_shot")
+            if not zs:
+                continue
+            rank = next(iter(zs.get("ranking", {}).values()), {})
+            pt = out.setdefault(f"{m.group(1)}{'' if row == recs[0]['preset'] else ' ' + row}", {}).setdefault(
+                int(m.group(2)), {"rmse": [], "hits": []})
+            pt["rmse"].append(zs["position"]["rmse"])
+            if "hits@1" in rank:
+                pt["hits"].append(100 * rank["hits@1"])
+    return out
+
+
+def fig1_markdown(points: dict[str, dict[int, dict]]) -> str:
+    if not points:
+        return ""
+    lines = ["| model | L | seeds | zero-shot RMSE (cm), mean ± 95% CI | Hits@1 (%), mean ± 95% CI | paper RMSE / Hits@1 |",
+             "|---|---|---|---|---|---|"]
+    for model, by_l in points.items():
+        for L in sorted(by_l):
+            p = by_l[L]
+            r, h = ci95(p["rmse"]), ci95(p["hits"]) if p["hits"] else (float("nan"), float("nan"))
+            key = f"pickplace-{model.split()[0]}-l{L}"
+            ref = presets.PAPER_FIG1.get(key)
+            ci = lambda x: "" if math.isnan(x[1]) else f" ± {x[1]:.2f}"
+            lines.append(f"| {model} | {L} | {len(p['rmse'])} | {r[0]:.2f}{ci(r)} | "
+                         + ("-" if math.isnan(h[0]) else f"{h[0]:.1f}{ci(h)}") + " | "
+                         + (f"{ref[0]:.2f} / {ref[1]:.1f}" if ref else "-") + " |")
+    return "\n".join(lines)
+
+
+def format_eval(name: str, result: dict, preset: str = "") -> str:
+    """A grid-world/Atari evaluation as a plain-text table, with the paper's Table 1 row when the preset has one."""
+    rows = {name: result}
+    paper = presets.paper_row(preset) if preset else None
+    if paper:
+        rows[f"paper: {presets.paper_preset(preset)}"] = paper
+    return format_table(rows, [int(h) for h in result["horizons"]])
+
+
+def format_result(name: str, result: dict, preset: str, kind: str) -> str:
+    """The printed summary of an evaluation of a run of model ``kind``."""
+    return FORMATS[kind](name, result, preset)
+
+
+FORMATS = {"cswm": format_eval, "fwm": format_fwm}
+"""Model kind -> the plain-text summary of its evaluation."""

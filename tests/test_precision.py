@@ -1,0 +1,53 @@
+"""Device and precision resolution, autocast and the allocator tuning."""
+
+import pytest
+import torch
+
+from actionbind import precision
+from actionbind.errors import ActionbindError
+
+
+@pytest.mark.parametrize("fast,expected", [(True, "bf16"), (False, "fp32")])
+def test_auto_precision_follows_the_cpu(monkeypatch, fast, expected):
+    monkeypatch.setattr(precision, "fast_bf16_cpu", lambda: fast)
+    assert precision.resolve_precision("auto", torch.device("cpu")) == expected
+
+
+def test_explicit_precision_and_errors():
+    cpu = torch.device("cpu")
+    assert precision.resolve_precision("fp32", cpu) == "fp32"
+    assert precision.resolve_precision("bf16", cpu) == "bf16"
+    with pytest.raises(ActionbindError, match="fp16 is for CUDA"):
+        precision.resolve_precision("fp16", cpu)
+    with pytest.raises(ActionbindError, match="precision must be"):
+        precision.resolve_precision("fp8", cpu)
+
+
+def test_fast_bf16_means_amx_or_avx512_bf16(monkeypatch):
+    for amx, bf16, want in ((True, False, True), (False, True, True), (False, False, False)):
+        monkeypatch.setattr(precision, "cpu_features", lambda: {"amx_tile": amx, "avx512_bf16": bf16})
+        assert precision.fast_bf16_cpu() is want
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the error where CUDA is missing")
+def test_cuda_device_without_cuda():
+    assert precision.resolve_device("auto").type == "cpu"
+    with pytest.raises(ActionbindError, match="CUDA is not available"):
+        precision.resolve_device("cuda")
+
+
+def test_autocast_and_compute_dtype():
+    x = torch.randn(4, 4)
+    with precision.autocast(torch.device("cpu"), "fp32"):
+        assert precision.compute_dtype(x) == torch.float32 and (x @ x).dtype == torch.float32
+    with precision.autocast(torch.device("cpu"), "bf16"):
+        assert precision.compute_dtype(x) == torch.bfloat16 and (x @ x).dtype == torch.bfloat16
+    assert precision.compute_dtype(x.double()) == torch.float64
+
+
+def test_allocator_tuning_is_idempotent_and_can_be_turned_off(monkeypatch):
+    first = precision.tune_cpu_allocator()
+    assert precision.tune_cpu_allocator() == first
+    monkeypatch.setattr(precision, "_allocator_tuning", None)
+    monkeypatch.setenv("ACTIONBIND_MALLOC", "default")
+    assert precision.tune_cpu_allocator() == "default"
