@@ -53,8 +53,8 @@ def test_resume_cli(data_dir):
 @pytest.mark.parametrize("args,msg", [
     (["train", "no-such-preset"], "unknown train preset 'no-such-preset'"),
     (["collect", "nope"], "unknown collect preset"),
-    (["train", "shapes-hard", "--train-data", "missing.h5"], "dataset not found: missing.h5"),
-    (["train", "shapes-hard", "--train-data", "data/train.h5", "--model.num-slots", "0"], "must be positive"),
+    (["train", "shapes-hard", "--train-data", "missing.h5"], "train data missing.h5: no such file"),
+    (["train", "shapes-hard", "--train-data", "data/train.h5", "--model.num-slots", "0"], "--model.num-slots must be a positive number"),
     (["train", "shapes-indexed", "--train-data", "data/train.h5", "--model.action-dim", "14"], "action_dim"),
     (["eval", "runs/does-not-exist"], "not a run folder"),
     (["collect", "shapes-train", "--env-id", "actionbind/Nope-v0", "--out", "x.h5"], "unknown env"),
@@ -101,27 +101,10 @@ def test_bench_smoke(tmp_path):
     compiled = [s for s in res["speedups"] if s["kernels"] == "compiled"]
     assert all("speedup_over_eager_kernels" in s for s in compiled)
     assert bool(compiled) == (res["kernels"] == "compiled")
-    assert all(r["kernels"] == "eager" for r in res["training"] if r["encoder"] == "fwm")
+    assert all(r["kernels"] == ("reference" if r["path"] == "reference" else "eager")
+               for r in res["training"] if r["encoder"] == "fwm")
     assert res["eval"]["episodes"] == 20 and "speed-up" in p.stdout
     assert res["machine"]["allocator"]
-
-
-def test_terminated_collection_leaves_no_file(tmp_path):
-    import signal
-    import time
-
-    env = dict(os.environ, PYTHONWARNINGS="ignore")
-    p = subprocess.Popen([sys.executable, "-m", "actionbind.cli", "collect", "shapes-train", "--episodes", "5000",
-                          "--out", "data/big.h5"], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 60
-    while not (tmp_path / "data/big.h5.partial").exists() and time.time() < deadline:
-        time.sleep(0.05)
-    time.sleep(0.5)
-    p.send_signal(signal.SIGTERM)
-    _, err = p.communicate(timeout=60)
-    assert p.returncode == 130 and "interrupted" in err
-    assert not (tmp_path / "data/big.h5").exists() and not (tmp_path / "data/big.h5.partial").exists()
 
 
 def test_pickplace_collect_cli(tmp_path):

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import torch
 
+from actionbind import interrupt
 from actionbind.config import FWMConfig, ModelConfig, TrainConfig
 from actionbind.models import build_model
 from actionbind.models.kernels import resolve_kernels, set_kernels
@@ -162,6 +163,7 @@ def time_interleaved(steps: dict[str, Callable[[], None]], rounds: dict[str, int
         f()
     times: dict[str, list[float]] = {k: [] for k in steps}
     for r in range(max(rounds.values())):
+        interrupt.check()
         for k, f in steps.items():
             if r < rounds[k]:
                 t = time.perf_counter()

@@ -1,6 +1,7 @@
 """The ``actionbind`` command: a thin mapping of verbs to library functions.
 
     actionbind --version                    the version
+    actionbind --debug VERB ...             show Python tracebacks for errors (also ACTIONBIND_DEBUG=1)
     actionbind presets                      list the named settings
     actionbind collect PRESET [--field v]   write a dataset (HDF5)
     actionbind train PRESET [--field v]     train a world model into a run folder
@@ -19,6 +20,7 @@ Every preset field can be overridden (``actionbind train shapes-hard --help`` li
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 from pathlib import Path
@@ -64,12 +66,12 @@ def cmd_presets(args: list[str]) -> int:
 
 def cmd_collect(args: list[str]) -> int:
     from actionbind import presets
-    from actionbind.data import collect
+    from actionbind.data import collect_dataset
 
     name, rest = _split_preset("collect", args, presets.COLLECT)
     default = presets.get(presets.COLLECT, name, "collect")
     cfg = _tyro(type(default), default, rest, f"actionbind collect {name}", presets.COLLECT[name][0])
-    print(json.dumps(collect(cfg), indent=2, default=str))
+    print(json.dumps(collect_dataset(cfg), indent=2, default=str))
     return 0
 
 
@@ -86,11 +88,6 @@ def cmd_train(args: list[str]) -> int:
         name, rest = _split_preset("train", args, presets.TRAIN)
         default = presets.get(presets.TRAIN, name, "train")
         cfg = _tyro(TrainConfig, default, rest, f"actionbind train {name}", presets.TRAIN[name][0])
-        if not Path(cfg.train_data).exists():
-            raise ActionbindError(f"dataset not found: {cfg.train_data}")
-        if cfg.eval_data and not Path(cfg.eval_data).exists():
-            raise ActionbindError(f"eval dataset not found: {cfg.eval_data} (collect it, or pass --eval-data \"\" "
-                                  "to train without the end-of-training evaluation)")
         run_dir = train(cfg, preset=name)
     print(f"run folder: {run_dir}")
     from actionbind.evaluate import evaluate_run
@@ -179,8 +176,14 @@ def cmd_demo(args: list[str]) -> int:
     return 0
 
 
-def _terminate(signum, frame):
-    raise KeyboardInterrupt
+RESUME = {"collect": "no final file was written; rerun the same command (a pick-and-place collection resumes "
+                     "from its finished chunks)",
+          "train": "continue with `actionbind train --resume RUN_DIR`",
+          "sweep": "rerun the same command to continue the sweep",
+          "eval": "rerun the evaluation", "bench": "rerun the benchmark", "demo": "rerun the demo (it resumes)"}
+
+USER_ERRORS = (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError)
+"""OS errors that name a path the user gave: reported in one line like an ActionbindError."""
 
 
 VERBS = {"presets": cmd_presets, "collect": cmd_collect, "train": cmd_train, "eval": cmd_eval,
@@ -199,8 +202,20 @@ def main(argv: list[str] | None = None) -> int:
 
         print(f"actionbind {__version__}")
         return 0
+    debug = os.environ.get("ACTIONBIND_DEBUG", "") not in ("", "0")
+    if argv[0] == "--debug":
+        debug, argv = True, argv[1:]
     verb, rest = argv[0], argv[1:]
-    signal.signal(signal.SIGTERM, _terminate)  # `kill` cleans up like Ctrl-C: no half-written files
+    from actionbind import interrupt
+
+    restore = interrupt.install()        # Ctrl-C and `kill` stop the work at its next check point
+    try:
+        return _run(verb, rest, debug)
+    finally:                             # main() may run inside another program (tests)
+        restore()
+
+
+def _run(verb: str, rest: list[str], debug: bool) -> int:
     if verb not in VERBS:
         print(f"actionbind: error: unknown command {verb!r}; expected one of {', '.join(VERBS)}", file=sys.stderr)
         return 2
@@ -208,13 +223,17 @@ def main(argv: list[str] | None = None) -> int:
         return VERBS[verb](rest)
     except ShownHelp:
         return 0
-    except ActionbindError as e:
-        print(f"actionbind {verb}: error: {e}", file=sys.stderr)
+    except (ActionbindError, *USER_ERRORS) as e:
+        if debug:
+            raise
+        msg = str(e) if isinstance(e, ActionbindError) else f"{e.strerror}: {e.filename}"
+        print(f"actionbind {verb}: error: {msg}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"actionbind {verb}: interrupted (finished files are intact; `train --resume` continues a run)",
-              file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        signum = getattr(e, "signum", signal.SIGINT)
+        where = getattr(e, "resume_hint", "") or RESUME.get(verb, "rerun the command")
+        print(f"actionbind {verb}: interrupted by {signal.Signals(signum).name}; {where}", file=sys.stderr)
+        return 128 + signum
 
 
 if __name__ == "__main__":

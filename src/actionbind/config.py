@@ -7,10 +7,51 @@ Every field carries a one-line docstring (shown by ``actionbind train --help``).
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from actionbind.errors import ActionbindError
+
+def _flag(prefix: str, name: str) -> str:
+    return f"--{prefix}{name.replace('_', '-')}"
+
+
+def positive(cfg: Any, *names: str, prefix: str = "") -> None:
+    """Each named field is a finite number > 0 (an error naming the flag otherwise)."""
+    for n in names:
+        v = getattr(cfg, n)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            raise ActionbindError(f"{_flag(prefix, n)} must be a positive number, got {v!r}")
+
+
+def non_negative(cfg: Any, *names: str, prefix: str = "") -> None:
+    """Each named field is a finite number >= 0."""
+    for n in names:
+        v = getattr(cfg, n)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise ActionbindError(f"{_flag(prefix, n)} must be a number >= 0, got {v!r}")
+
+
+def choice(cfg: Any, name: str, choices: tuple, prefix: str = "") -> None:
+    """The named field is one of ``choices``."""
+    v = getattr(cfg, name)
+    if v not in choices:
+        raise ActionbindError(f"{_flag(prefix, name)} must be one of {', '.join(map(str, choices))}, got {v!r}")
+
+
+def device_name(cfg: Any, name: str = "device") -> None:
+    v = getattr(cfg, name)
+    if not (v in ("auto", "cpu", "cuda") or (v.startswith("cuda:") and v[5:].isdigit())):
+        raise ActionbindError(f"--{name} must be auto, cpu, cuda or cuda:N, got {v!r}")
+
+
+def file_name(cfg: Any, name: str, what: str = "file", required: bool = True) -> None:
+    """The named field is a usable path string (not empty when required, no NUL byte)."""
+    v = getattr(cfg, name)
+    if (required and not v) or "\0" in v:
+        raise ActionbindError(f"{_flag('', name)} must name a {what}, got {v!r}")
+
 
 Binding = Literal["copy", "indexed", "soft", "hard"]
 EncoderKind = Literal["small", "medium", "large"]
@@ -54,8 +95,12 @@ class ModelConfig:
         if self.binding == "indexed" and self.action_dim != 4 * self.num_slots:
             raise ActionbindError(f"indexed binding needs action_dim = 4*num_slots = {4 * self.num_slots}, "
                                   f"got {self.action_dim}")
-        if min(self.num_slots, self.embed_dim, self.action_dim, self.hidden) < 1:
-            raise ActionbindError("model sizes (num_slots, embed_dim, action_dim, hidden) must be positive")
+        positive(self, "in_channels", "image_size", "num_slots", "embed_dim", "action_dim", "hidden", "cnn_hidden",
+                 "value_dim", prefix="model.")
+        patch = {"small": 10, "medium": 5, "large": 1}[self.encoder]
+        if self.image_size % patch:
+            raise ActionbindError(f"--model.image-size must be a multiple of {patch} for the {self.encoder} encoder, "
+                                  f"got {self.image_size}")
 
 
 @dataclass(frozen=True)
@@ -96,15 +141,11 @@ class FWMConfig:
         return 3 if self.action_type_bit else 2
 
     def __post_init__(self):
-        if self.binding not in ("copy", "soft"):
-            raise ActionbindError(f"fwm.binding must be copy or soft, got {self.binding!r}")
-        if self.layers < 1:
-            raise ActionbindError(f"fwm.layers must be >= 1, got {self.layers}")
-        if min(self.embed_dim, self.num_slots, self.in_channels, self.hidden, self.edge_dim, self.value_dim) < 1:
-            raise ActionbindError("fwm sizes (embed_dim, num_slots, in_channels, hidden, edge_dim, value_dim) "
-                                  "must be positive")
+        choice(self, "binding", ("copy", "soft"), prefix="model.")
+        positive(self, "layers", "embed_dim", "num_slots", "in_channels", "hidden", "edge_dim", "value_dim",
+                 prefix="model.")
         if self.crop_size != 18:
-            raise ActionbindError(f"fwm.crop_size must be 18 (the encoder's convs take 18 px to 1), "
+            raise ActionbindError(f"--model.crop-size must be 18 (the encoder's convs take 18 px to 1), "
                                   f"got {self.crop_size}")
 
 
@@ -114,6 +155,9 @@ class TrainConfig:
     """HDF5 training dataset written by `actionbind collect`."""
     eval_data: str = ""
     """Optional eval dataset: evaluated with the selected weights when training ends."""
+    env: str = ""
+    """Environment family of the data (shapes, cubes, pong, spaceinvaders, pickplace): every data file's env id
+    is checked against it before training (empty: not checked)."""
     eval_dedup: Literal["none", "mask", "rank1"] = "none"
     """Dedup by state id in that evaluation: none (grid worlds, as the paper's code) or mask (Atari)."""
     model: ModelConfig | FWMConfig = field(default_factory=ModelConfig)
@@ -169,16 +213,27 @@ class TrainConfig:
     """W&B project of --track."""
 
     def __post_init__(self):
-        if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0:
-            raise ActionbindError("epochs, batch_size and lr must be positive")
-        if self.hinge_mode not in ("per_slot", "slot_mean"):
-            raise ActionbindError(f"hinge_mode must be per_slot or slot_mean, got {self.hinge_mode!r}")
-        if self.encode_passes not in ("separate", "joint"):
-            raise ActionbindError(f"encode_passes must be separate or joint, got {self.encode_passes!r}")
-        if self.precision not in ("auto", "fp32", "bf16", "fp16"):
-            raise ActionbindError(f"precision must be auto, fp32, bf16 or fp16, got {self.precision!r}")
         if not isinstance(self.model, (ModelConfig, FWMConfig)):
             raise ActionbindError(f"model must be a ModelConfig or an FWMConfig, got {type(self.model).__name__}")
+        for name in ("epochs", "batch_size", "log_every", "threads", "max_train_episodes", "seed"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ActionbindError(f"{_flag('', name)} must be an integer, got {v!r}")
+        positive(self, "epochs", "batch_size", "lr", "sigma", "log_every")
+        non_negative(self, "hinge", "threads", "max_train_episodes", "seed")
+        choice(self, "hinge_mode", ("per_slot", "slot_mean"))
+        choice(self, "encode_passes", ("separate", "joint"))
+        choice(self, "precision", ("auto", "fp32", "bf16", "fp16"))
+        choice(self, "kernels", ("auto", "compiled", "eager", "reference"))
+        choice(self, "action_encoding", ("position", "onehot"))
+        choice(self, "eval_dedup", ("none", "mask", "rank1"))
+        choice(self, "env", ("", "shapes", "cubes", "pong", "spaceinvaders", "pickplace"))
+        device_name(self)
+        file_name(self, "train_data", "dataset file")
+        file_name(self, "eval_data", "dataset file", required=False)
+        file_name(self, "out_dir", "folder")
+        if "/" in self.run_name or self.run_name in (".", ".."):
+            raise ActionbindError(f"--run-name must be a folder name (no '/'), got {self.run_name!r}")
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:
@@ -231,6 +286,14 @@ class CollectConfig:
     workers: int = 1
     """Worker processes (default mode only; results do not depend on it)."""
 
+    def __post_init__(self):
+        positive(self, "episodes", "workers")
+        non_negative(self, "seed")
+        choice(self, "renderer", ("fast", "reference"))
+        file_name(self, "out", "dataset file")
+        if self.legacy and self.workers > 1:
+            raise ActionbindError("--legacy reproduces the paper's episodes in one process: use --workers 1")
+
 
 @dataclass(frozen=True)
 class AtariCollectConfig:
@@ -252,6 +315,17 @@ class AtariCollectConfig:
     """Warm-start policy: the game's scripted RAM controller, or uniform random."""
     workers: int = 1
     """Worker processes (results do not depend on it)."""
+
+    def __post_init__(self):
+        choice(self, "game", ("pong", "spaceinvaders"))
+        choice(self, "policy", ("scripted", "uniform"))
+        non_negative(self, "train", "valid", "test")
+        positive(self, "workers")
+        if not 0.0 <= self.eps <= 1.0:
+            raise ActionbindError(f"--eps must lie in [0, 1], got {self.eps!r}")
+        if len(self.seeds) != 3 or min(self.seeds) < 0:
+            raise ActionbindError(f"--seeds must be three non-negative seeds (train, valid, test), got {self.seeds}")
+        file_name(self, "out_dir", "folder")
 
 
 @dataclass(frozen=True)
@@ -283,6 +357,21 @@ class EvalConfig:
     precision: Precision = "fp32"
     """Numerics of the forward passes (distances are always fp32)."""
 
+    def __post_init__(self):
+        if not self.horizons or not self.ks:
+            raise ActionbindError("--horizons and --ks must name at least one value each")
+        for name in ("horizons", "ks"):
+            if any(isinstance(v, bool) or v < 1 for v in getattr(self, name)):
+                raise ActionbindError(f"--{name} must be integers >= 1, got {getattr(self, name)}")
+        non_negative(self, "negatives")
+        positive(self, "batch")
+        choice(self, "dedup", ("none", "mask", "rank1"))
+        choice(self, "ties", ("optimistic", "pessimistic"))
+        choice(self, "precision", ("auto", "fp32", "bf16", "fp16"))
+        device_name(self)
+        if self.embeddings and self.embeddings.endswith("/"):
+            raise ActionbindError(f"--embeddings must name a .npz file, got {self.embeddings!r}")
+
 
 @dataclass(frozen=True)
 class PickPlaceCollectConfig:
@@ -300,6 +389,13 @@ class PickPlaceCollectConfig:
     """Output HDF5 file; finished chunks live in <out>.parts/ until the merge, so a rerun resumes."""
     workers: int = 1
     """Worker processes, each with its own PyBullet client (results do not depend on it)."""
+
+    def __post_init__(self):
+        choice(self, "kind", ("train", "demos"))
+        choice(self, "task", ("tower", "wall", "stairs", "two-towers", "three-towers"))
+        positive(self, "transitions", "episodes", "workers")
+        non_negative(self, "seed")
+        file_name(self, "out", "dataset file")
 
 
 @dataclass(frozen=True)
@@ -348,7 +444,8 @@ class FWMEvalConfig:
     """auto, cpu or cuda."""
 
     def __post_init__(self):
-        if min(self.copies, self.max_tries, self.probe_batch, self.workers) < 1 or self.probe_epochs < 0:
-            raise ActionbindError("copies, max_tries, probe_batch and workers must be >= 1 and probe_epochs >= 0")
-        if any(e <= 0 for e in self.eps_cm):
-            raise ActionbindError(f"eps_cm must be positive, got {self.eps_cm}")
+        positive(self, "copies", "max_tries", "probe_batch", "workers", "probe_lr", "probe_hidden", "batch")
+        non_negative(self, "probe_epochs", "probe_states", "attention_demos", "seed")
+        if not self.eps_cm or any(not math.isfinite(e) or e <= 0 for e in self.eps_cm):
+            raise ActionbindError(f"--eps-cm must be positive radii, got {self.eps_cm}")
+        device_name(self)

@@ -42,8 +42,8 @@ COLLECT: dict[str, tuple[str, CollectConfig | AtariCollectConfig]] = {
 }
 
 # -- training -------------------------------------------------------------------------------------------
-_shapes = TrainConfig(train_data="data/shapes-train.h5", eval_data="data/shapes-eval.h5")
-_cubes = replace(_shapes, train_data="data/cubes-train.h5", eval_data="data/cubes-eval.h5")
+_shapes = TrainConfig(train_data="data/shapes-train.h5", eval_data="data/shapes-eval.h5", env="shapes")
+_cubes = replace(_shapes, train_data="data/cubes-train.h5", eval_data="data/cubes-eval.h5", env="cubes")
 
 
 def _model(binding: str, encoder: str) -> ModelConfig:
@@ -52,7 +52,7 @@ def _model(binding: str, encoder: str) -> ModelConfig:
 
 def _atari(game: str, binding: str) -> TrainConfig:
     slots = {"pong": 3, "spaceinvaders": 5}[game]
-    return TrainConfig(train_data=f"data/{game}-train.h5", eval_data=f"data/{game}-test.h5",
+    return TrainConfig(train_data=f"data/{game}-train.h5", eval_data=f"data/{game}-test.h5", env=game,
                        action_encoding="onehot", eval_dedup="mask",
                        model=ModelConfig(binding=binding, encoder="medium", in_channels=6, num_slots=slots,
                                          embed_dim=4, action_dim=6))
@@ -62,7 +62,7 @@ def _pickplace(binding: str, layers: int) -> TrainConfig:
     """Fig. 1 settings: Adam 5e-5, batch 256, 200 epochs, slot-mean hinge, last-epoch weights, s_t and
     s_t+1 in separate encoder passes as in the papers' code (``--encode-passes joint`` is what trains a usable
     model on this data; see the README's pick-and-place results)."""
-    return TrainConfig(train_data="data/pickplace-train.h5",
+    return TrainConfig(train_data="data/pickplace-train.h5", env="pickplace",
                        model=FWMConfig(binding=binding, layers=layers), epochs=200, batch_size=256, lr=5e-5,
                        hinge_mode="slot_mean", select_best=False)
 

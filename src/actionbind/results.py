@@ -57,7 +57,8 @@ def build_record(run_dir: str | os.PathLike, evaluation: dict, *, row: str, pres
     config.pop("preset", None)
     meta_path = run_dir / "metadata.json"
     metadata = json.loads(meta_path.read_text()) if meta_path.exists() else {}
-    keep = ("epoch", "step", "loss", "mean_batch_loss", "best_loss", "improved", "seconds", "transitions_per_s")
+    keep = ("epoch", "step", "loss", "mean_batch_loss", "best_loss", "improved", "loss_spike", "seconds",
+            "transitions_per_s")
     epochs = [{k: r[k] for k in keep if k in r} for r in runs.read_jsonl(run_dir / "metrics.jsonl") if "epoch" in r]
     return {"format": FORMAT, "format_version": FORMAT_VERSION, "row": row, "preset": preset, "seed": seed,
             "tag": tag, "overrides": list(overrides), "config": config, "metadata": metadata, "epochs": epochs,

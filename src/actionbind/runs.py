@@ -111,9 +111,15 @@ def run_metadata(**extra: Any) -> dict[str, Any]:
 def new_run_dir(cfg: TrainConfig, preset: str) -> Path:
     name = cfg.run_name or f"{preset or 'custom'}__seed{cfg.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
     path = Path(cfg.out_dir) / name
+    if path.exists() and not path.is_dir():
+        raise ActionbindError(f"run folder {path} is a file; pass another --run-name or --out-dir")
     if (path / "trainer_state.pt").exists():
-        raise ActionbindError(f"run folder {path} already holds a run; use --resume {path} or another run_name")
-    path.mkdir(parents=True, exist_ok=True)
+        raise ActionbindError(f"run folder {path} already holds a run; use `actionbind train --resume {path}` or "
+                              "another --run-name")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ActionbindError(f"cannot create run folder {path} ({e.strerror}); pass another --out-dir") from None
     return path
 
 
@@ -158,6 +164,74 @@ def load_model(run_dir: str | os.PathLike, weights: str = "model.safetensors", d
         raise ActionbindError(f"{path} does not fit the model in config.json "
                               f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
     return model.to(device).eval(), cfg
+
+
+class Lock:
+    """An exclusive lock on a folder or file for one process, as a file naming its owner (pid, host, start).
+
+    Taken on entry (``with Lock(path):``), released on exit. A lock whose process no longer runs on this host
+    (killed with -9, a crashed machine) is stale and taken over; a live owner is an error naming it.
+    """
+
+    def __init__(self, path: str | os.PathLike, what: str = ""):
+        self.path = Path(path)
+        self.what = what or str(self.path.parent)
+        self.held = False
+
+    def _owner(self) -> dict[str, Any] | None:
+        try:
+            return json.loads(self.path.read_text())
+        except (OSError, json.JSONDecodeError):
+            return None
+
+    @staticmethod
+    def _alive(owner: dict[str, Any]) -> bool:
+        if owner.get("host") != socket.gethostname():
+            return True                       # another machine's process: cannot tell, so respect it
+        try:
+            os.kill(int(owner["pid"]), 0)
+        except ProcessLookupError:
+            return False
+        except (PermissionError, KeyError, ValueError, TypeError):
+            return True
+        return True
+
+    def acquire(self) -> "Lock":
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        me = {"pid": os.getpid(), "host": socket.gethostname(), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        for _ in range(2):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
+            except FileExistsError:
+                owner = self._owner()
+                if owner is not None and owner.get("pid") == os.getpid() and owner.get("host") == me["host"]:
+                    raise ActionbindError(f"{self.what} is already in use by this process")
+                if owner is not None and self._alive(owner):
+                    raise ActionbindError(f"{self.what} is in use by process {owner.get('pid')} on {owner.get('host')} "
+                                          f"(since {owner.get('started')}); wait for it or stop it")
+                self.path.unlink(missing_ok=True)  # stale: its process is gone
+                continue
+            with os.fdopen(fd, "w") as f:
+                f.write(json.dumps(me))
+            self.held = True
+            return self
+        raise ActionbindError(f"could not take the lock {self.path}")
+
+    def release(self) -> None:
+        if self.held:
+            self.path.unlink(missing_ok=True)
+            self.held = False
+
+    def __enter__(self) -> "Lock":
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def run_lock(run_dir: str | os.PathLike) -> Lock:
+    """The lock that makes a run folder one process's at a time (training, evaluation)."""
+    return Lock(Path(run_dir) / ".lock", f"run folder {run_dir}")
 
 
 def epochs_done(run_dir: str | os.PathLike) -> int:

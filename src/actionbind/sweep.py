@@ -34,7 +34,7 @@ from typing import Any, Literal
 
 from tqdm import tqdm
 
-from actionbind import presets, results, runs
+from actionbind import interrupt, presets, results, runs
 from actionbind.config import TrainConfig, to_dict
 from actionbind.errors import ActionbindError
 
@@ -120,11 +120,16 @@ def plan(preset_names: list[str], cfg: SweepConfig, overrides: list[str], sweep_
     return jobs
 
 
+NOT_SETTINGS = ("env", "log_every", "track", "track_project")
+"""Config fields that change no result (checks, logging): ignored when a rerun is compared with a manifest or
+a record, so a sweep continues across versions that added them."""
+
+
 def canonical(config: dict[str, Any]) -> dict[str, Any]:
-    """A config dict in the current layout (manifests and records of earlier versions compare equal)."""
+    """A config dict in the current layout, without :data:`NOT_SETTINGS` (what a rerun must match)."""
     from actionbind.config import train_config_from_dict
 
-    return to_dict(train_config_from_dict(config))
+    return {k: v for k, v in to_dict(train_config_from_dict(config)).items() if k not in NOT_SETTINGS}
 
 
 def _first_difference(a: Any, b: Any, path: str = "") -> str:
@@ -150,9 +155,10 @@ def open_sweep(sweep_dir: Path, jobs: list[dict[str, Any]], store: str) -> list[
     known = {j["name"]: j for j in manifest["jobs"]}
     for job in jobs:
         old = known.get(job["name"])
-        if old is not None and canonical(old["config"]) != job["config"]:
+        if old is not None and canonical(old["config"]) != canonical(job["config"]):
             raise ActionbindError(f"sweep {sweep_dir} already has job {job['name']} with other settings "
-                                  f"({_first_difference(canonical(old['config']), job['config'])}); use another --out")
+                                  f"({_first_difference(canonical(old['config']), canonical(job['config']))}); "
+                                  "use another --out")
         if old is None:
             manifest["jobs"].append(job)
     runs.atomic_write_text(path, json.dumps(manifest, indent=1))
@@ -164,10 +170,10 @@ def status(job: dict[str, Any], store: str) -> str:
     rec_path = results.record_path(store, job["row"], job["seed"])
     if rec_path.exists():
         rec = results.read_record(rec_path)
-        recorded = canonical(rec["config"])
-        if recorded != job["config"]:
+        recorded, wanted = canonical(rec["config"]), canonical(job["config"])
+        if recorded != wanted:
             raise ActionbindError(f"{rec_path} was recorded with other settings "
-                                  f"({_first_difference(recorded, job['config'])}); move it or use --tag")
+                                  f"({_first_difference(recorded, wanted)}); move it or use --tag")
         return "done"
     run_dir = Path(job["config"]["out_dir"]) / job["name"]
     done = runs.epochs_done(run_dir)
@@ -228,7 +234,7 @@ def _node() -> str:
 
 def _job_process(spec: dict[str, Any], out_path: str) -> None:
     """Entry point of a local worker process: run the job, leave its outcome in ``out_path``."""
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    interrupt.install()                              # stop between training steps on SIGTERM / SIGINT
     if sys.platform.startswith("linux"):  # end with the sweep process, even when it is killed with -9
         import ctypes
 
@@ -261,10 +267,7 @@ def _finish(job: dict[str, Any], outcome: dict[str, Any], sweep_dir: Path, store
 
 def _run_local(todo: list[dict[str, Any]], cfg: SweepConfig, sweep_dir: Path, deadline: float | None,
                bar: tqdm) -> dict[str, str]:
-    cores = os.cpu_count() or 1
-    if cfg.jobs < 1 or cfg.jobs > cores:
-        raise ActionbindError(f"--jobs must be 1..{cores} (one job per core at most on this machine), got {cfg.jobs}")
-    threads = max(1, cores // cfg.jobs)
+    threads = max(1, (os.cpu_count() or 1) // cfg.jobs)
     ctx = mp.get_context("spawn")
     (sweep_dir / "jobs").mkdir(parents=True, exist_ok=True)
     pending, running, states = list(todo), {}, {}
@@ -282,7 +285,8 @@ def _run_local(todo: list[dict[str, Any]], cfg: SweepConfig, sweep_dir: Path, de
                 _log(sweep_dir, job=job["name"], event="start", threads=threads)
             if not running:
                 break
-            for sentinel in wait(list(running)):
+            interrupt.check()
+            for sentinel in wait(list(running), timeout=1.0):
                 proc, job, out_path = running.pop(sentinel)
                 proc.join()
                 outcome = (json.loads(out_path.read_text()) if out_path.exists()
@@ -316,7 +320,10 @@ def _run_ray(todo: list[dict[str, Any]], cfg: SweepConfig, sweep_dir: Path, dead
     states = {}
     try:
         while futures:
-            ready, _ = ray.wait(list(futures), num_returns=1)
+            interrupt.check()
+            ready, _ = ray.wait(list(futures), num_returns=1, timeout=1.0)
+            if not ready:
+                continue
             job = futures.pop(ready[0])
             try:
                 outcome = ray.get(ready[0])
@@ -338,6 +345,11 @@ def run_sweep(preset_names: list[str], cfg: SweepConfig, overrides: list[str]) -
         presets.get(presets.TRAIN, p, "train")
     if cfg.max_hours < 0:
         raise ActionbindError(f"--max-hours must be >= 0, got {cfg.max_hours}")
+    cores = os.cpu_count() or 1
+    if cfg.backend == "local" and not 1 <= cfg.jobs <= cores:
+        raise ActionbindError(f"--jobs must be 1..{cores} (one job per core at most on this machine), got {cfg.jobs}")
+    if cfg.cpus_per_job < 1 or cfg.gpus_per_job < 0:
+        raise ActionbindError("--cpus-per-job must be >= 1 and --gpus-per-job >= 0")
     deadline = time.time() + cfg.max_hours * 3600 if cfg.max_hours else None
     default_name = "_".join(dict.fromkeys(preset_names)) + (f"+{cfg.tag}" if cfg.tag else "")
     sweep_dir = Path(cfg.out or Path("sweeps") / default_name)
@@ -360,18 +372,19 @@ def run_sweep(preset_names: list[str], cfg: SweepConfig, overrides: list[str]) -
         unknown = [p for p, w in missing.items() if w is None]
         if unknown:
             raise ActionbindError(f"missing datasets that no collect preset writes: {', '.join(unknown)}")
-        from actionbind.data import collect
+        from actionbind.data import collect_dataset
 
         for name in dict.fromkeys(missing.values()):
             c = presets.get(presets.COLLECT, name, "collect")
             print(f"sweep: collecting {name}")
-            collect(replace(c, workers=os.cpu_count() or 1) if hasattr(c, "workers") else c)
-    open_sweep(sweep_dir, jobs, cfg.results)
-    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc=f"sweep {sweep_dir.name}", unit="job",
-               position=1 if cfg.backend == "local" and cfg.jobs == 1 else 0)
-    runner = _run_local if cfg.backend == "local" else _run_ray
-    states.update(runner(todo, cfg, sweep_dir, deadline, bar))
-    bar.close()
+            collect_dataset(replace(c, workers=os.cpu_count() or 1) if hasattr(c, "workers") else c)
+    with runs.Lock(sweep_dir / ".lock", f"sweep folder {sweep_dir}"):
+        open_sweep(sweep_dir, jobs, cfg.results)
+        bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc=f"sweep {sweep_dir.name}", unit=" jobs",
+                   position=1 if cfg.backend == "local" and cfg.jobs == 1 else 0)
+        runner = _run_local if cfg.backend == "local" else _run_ray
+        states.update(runner(todo, cfg, sweep_dir, deadline, bar))
+        bar.close()
     left = [n for n, s in states.items() if s != "done"]
     if left:
         print(f"sweep: {len(jobs) - len(left)} of {len(jobs)} jobs done; {len(left)} left "

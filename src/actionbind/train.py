@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import time
 from pathlib import Path
 
@@ -25,12 +26,13 @@ from tqdm import tqdm
 
 from actionbind.config import TrainConfig, to_dict
 from actionbind.data import training_set
+from actionbind.data.checks import check_data
 from actionbind.errors import ActionbindError
 from actionbind.models import build_model
 from actionbind.models.kernels import resolve_kernels, set_kernels
 from actionbind.models.loss import contrastive_loss
 from actionbind.precision import autocast, resolve_device, resolve_precision, tune_cpu_allocator
-from actionbind import runs
+from actionbind import interrupt, runs
 
 
 def train_step(model: torch.nn.Module, opt: torch.optim.Optimizer, scaler: torch.amp.GradScaler,
@@ -53,6 +55,11 @@ def train_step(model: torch.nn.Module, opt: torch.optim.Optimizer, scaler: torch
     return parts
 
 
+SPIKE_FACTOR, SPIKE_AFTER = 2.0, 3
+"""An epoch whose loss is over SPIKE_FACTOR times the best so far (from epoch SPIKE_AFTER on) is flagged as a
+loss spike in the log and in metrics.jsonl (``loss_spike``); training goes on."""
+
+
 def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
     np.random.seed(seed)
@@ -68,13 +75,38 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
     have finished in total; ``deadline`` (a ``time.time()`` value) ends it after the first epoch whose
     successor, taking as long as it did, would end past the deadline.
     """
-    # -- run folder and config -----------------------------------------------------------------------
+    # -- config, data checks, run folder (one process at a time; a failed new run leaves no folder) ----
     if resume is not None:
         run_dir = Path(resume)
         cfg, preset = runs.load_config(run_dir)
-    else:
+    check_data(cfg, cfg.train_data, "train")
+    if cfg.eval_data:
+        check_data(cfg, cfg.eval_data, "eval")
+    created = resume is None and not (cfg.run_name and (Path(cfg.out_dir) / cfg.run_name).exists())
+    if resume is None:
         run_dir = runs.new_run_dir(cfg, preset)
-        runs.save_config(run_dir, cfg, preset)
+    lock = runs.run_lock(run_dir).acquire()
+    try:
+        if resume is None:
+            runs.save_config(run_dir, cfg, preset)
+        return _train(cfg, preset, run_dir, resume is not None, progress, stop_after_epoch, deadline)
+    except BaseException as e:
+        lock.release()
+        done = runs.epochs_done(run_dir)
+        if created and done == 0:                          # nothing worth keeping: no orphan folder
+            shutil.rmtree(run_dir, ignore_errors=True)
+        if isinstance(e, KeyboardInterrupt):
+            e.resume_hint = (f"{done} epochs are saved: continue with `actionbind train --resume {run_dir}`" if done
+                             else "no epoch had finished" + (" (the run folder was removed)" if created else ""))
+        raise
+    finally:
+        lock.release()
+
+
+def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progress: bool,
+           stop_after_epoch: int | None, deadline: float | None) -> Path:
+    """The body of :func:`train`, in a checked, locked run folder."""
+    resume = run_dir if resuming else None
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
@@ -135,6 +167,7 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
         order = torch.randperm(N, generator=shuffle).to(device)
         total = torch.zeros((), dtype=torch.float64, device=device)
         for b in range(batches):
+            interrupt.check()                              # Ctrl-C / kill: stop between steps
             idx = order[b * cfg.batch_size:(b + 1) * cfg.batch_size]
             perm = torch.from_numpy(negatives.permutation(len(idx))).to(device)
             try:
@@ -153,6 +186,11 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
         score = total.item() / N
         seconds = time.perf_counter() - t0
         improved = score < best_score
+        spike = epoch >= SPIKE_AFTER and math.isfinite(best_score) and score > SPIKE_FACTOR * best_score
+        if spike:
+            tqdm.write(f"{run_dir.name}: epoch {epoch} loss {score:.3g} is {score / best_score:.1f}x the best so far "
+                       f"({best_score:.3g}): a loss spike" + (" (the selected weights stay the best epoch's)"
+                                                              if cfg.select_best else ""))
         if improved or not cfg.select_best:
             best_score = min(best_score, score)
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
@@ -164,7 +202,7 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
                          "epoch": epoch, "best_score": best_score, "step": step}, state_path)
         # "loss" is the paper code's selection score, sum(batch losses) / N; mean_batch_loss is readable.
         record = {"epoch": epoch, "step": step, "loss": score, "mean_batch_loss": total.item() / batches,
-                  "best_loss": best_score, "improved": improved,
+                  "best_loss": best_score, "improved": improved, "loss_spike": spike,
                   "seconds": seconds, "transitions_per_s": N / seconds}
         runs.append_jsonl(run_dir / "metrics.jsonl", record)
         # TensorBoard's epoch/<name> is metrics.jsonl's <name> (train/<part>: batch values every log_every steps)

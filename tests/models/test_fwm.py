@@ -135,9 +135,9 @@ def test_config_roundtrip_and_validation():
     fwm_old = dict(old, model_kind="fwm", fwm={k: v for k, v in to_dict(cfg.model).items() if k != "kind"})
     assert train_config_from_dict(fwm_old) == cfg
     assert train_config_from_dict(old) == TrainConfig()
-    with pytest.raises(ActionbindError, match="fwm.layers"):
+    with pytest.raises(ActionbindError, match="--model.layers"):
         FWMConfig(layers=0)
-    with pytest.raises(ActionbindError, match="fwm.binding"):
+    with pytest.raises(ActionbindError, match="--model.binding"):
         FWMConfig(binding="hard")
     with pytest.raises(ActionbindError, match="unknown model kind"):
         train_config_from_dict(dict(old, model={"kind": "x"}))

@@ -1,6 +1,6 @@
 """Datasets: collection loops, the HDF5 format, in-memory transitions and evaluation paths.
 
-:func:`collect` runs the collection a collect config describes (grid worlds, Atari, pick and place), and
+:func:`collect_dataset` runs the collection a collect config describes (grid worlds, Atari, pick and place), and
 :func:`outputs` names the files it writes; the heavy simulators are imported only when used.
 :func:`training_set` loads the training transitions a training config names, for its model kind.
 """
@@ -21,8 +21,34 @@ def outputs(cfg: Any) -> list[Path]:
     return [Path(cfg.out)]
 
 
-def collect(cfg: Any) -> dict:
-    """Run the collection ``cfg`` describes; returns its statistics."""
+def check_output(path: str | Path) -> Path:
+    """A file about to be written: not a folder, its folder creatable; raises a one-line error otherwise."""
+    from actionbind.errors import ActionbindError
+
+    path = Path(path)
+    if path.is_dir():
+        raise ActionbindError(f"output {path} is a folder; name a file")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ActionbindError(f"cannot create the folder of output {path} ({e.strerror})") from None
+    return path
+
+
+def collect_dataset(cfg: Any) -> dict:
+    """Run the collection ``cfg`` describes, one process per output at a time; returns its statistics."""
+    from contextlib import ExitStack
+
+    from actionbind.runs import Lock
+
+    with ExitStack() as locks:
+        for out in outputs(cfg):
+            check_output(out)
+            locks.enter_context(Lock(out.with_name(out.name + ".lock"), f"output {out}"))
+        return _collect(cfg)
+
+
+def _collect(cfg: Any) -> dict:
     from actionbind.config import AtariCollectConfig, PickPlaceCollectConfig
 
     if isinstance(cfg, AtariCollectConfig):

@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from actionbind import interrupt
 from actionbind.data.hdf5 import EpisodeWriter
 from actionbind.data.pool import ordered_chunks
 from actionbind.envs.atari import (
@@ -255,7 +256,7 @@ def collect_atari_split(game: str, split: str, out_path: str | Path, episodes: i
     discarded: Counter[str] = Counter()
     start_keys: set[bytes] = set()
     t0 = time.perf_counter()
-    bar = tqdm(total=episodes, desc=f"{game}-{split}", unit="ep", disable=not progress, leave=False)
+    bar = tqdm(total=episodes, desc=f"{game}-{split}", unit=" episodes", disable=not progress, leave=False)
     try:
         with EpisodeWriter(out_path, env_id=spec.env_id, seed=seed, steps=STEPS,
                            frame_shape=(3, 50, 50), frame_layout="CHW", frame_stack=FRAME_STACK,
@@ -266,6 +267,7 @@ def collect_atari_split(game: str, split: str, out_path: str | Path, episodes: i
                 for results in chunks:
                     block: list[AtariEpisode] = []
                     for ep in results:
+                        interrupt.check()                 # in-process chunks are played lazily
                         attempted += 1
                         if isinstance(ep, str):
                             discarded[ep] += 1

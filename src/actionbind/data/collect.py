@@ -17,6 +17,7 @@ from tqdm import tqdm
 
 from actionbind.envs import GRIDWORLD_IDS  # importing registers the env ids
 from actionbind.data.hdf5 import EpisodeWriter
+from actionbind import interrupt
 from actionbind.data.pool import ordered_chunks
 from actionbind.envs.gridworld import NUM_OBJECTS
 from actionbind.errors import ActionbindError
@@ -72,7 +73,7 @@ def collect_gridworld(env_id: str, out: str | Path, episodes: int, seed: int, *,
     attrs = {"render_type": render_type, "renderer": renderer, "legacy": legacy, "num_actions": 4 * NUM_OBJECTS,
              "num_objects": NUM_OBJECTS, "policy": "uniform random"}
     t0 = time.perf_counter()
-    bar = tqdm(total=episodes, desc=f"collect {env_id}", unit="ep", disable=not progress)
+    bar = tqdm(total=episodes, desc=f"collect {env_id}", unit=" episodes", disable=not progress)
     with EpisodeWriter(out, env_id=env_id, seed=seed, steps=steps, frame_shape=(50, 50, 3),
                        extras={"positions": ((NUM_OBJECTS, 2), np.int8)}, state_id="positions",
                        attrs=attrs, expected_episodes=episodes) as writer:
@@ -80,6 +81,7 @@ def collect_gridworld(env_id: str, out: str | Path, episodes: int, seed: int, *,
             env = _make(env_id, legacy=True, **kwargs)
             action_rng = np.random.RandomState(seed)
             for e in range(episodes):
+                interrupt.check()
                 f, a, p = _episode(env, steps, action_rng, True, seed if e == 0 else None)
                 writer.append(f, a, positions=p)
                 bar.update(1)

@@ -10,12 +10,21 @@ from __future__ import annotations
 
 import itertools
 import multiprocessing as mp
+import signal
 from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
+from actionbind import interrupt
 from actionbind.errors import ActionbindError
+
+
+def _worker_init(initializer: Callable | None, initargs: tuple) -> None:
+    """Workers leave Ctrl-C to the parent, which stops handing out chunks and shuts the pool down."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if initializer is not None:
+        initializer(*initargs)
 
 
 def ordered_chunks(run: Callable[[int], Any], workers: int, *, count: int | None = None,
@@ -36,15 +45,23 @@ def ordered_chunks(run: Callable[[int], Any], workers: int, *, count: int | None
         if initializer is not None and local is None:
             initializer(*initargs)
         for c in indices:
+            interrupt.check()
             yield (local or run)(c)
         return
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=initializer,
-                             initargs=initargs) as pool:
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
+                             initargs=(initializer, initargs)) as pool:
         window = deque(pool.submit(run, c) for c in itertools.islice(indices, 2 * workers))
         try:
             while window:
+                fut = window.popleft()
                 try:
-                    result = window.popleft().result()
+                    while True:                           # a signal is handled within a second
+                        interrupt.check()
+                        try:
+                            result = fut.result(timeout=0.5)
+                            break
+                        except TimeoutError:
+                            continue
                 except ActionbindError:
                     raise
                 except Exception as e:

@@ -9,6 +9,7 @@ encoding of every frame. Ranking is over the whole eval set (``docs/protocol.md`
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -18,6 +19,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from actionbind.data.checks import check_data
 from actionbind.data.datasets import PathSet, check_fits
 from actionbind.data.hdf5 import load_episodes
 from actionbind.errors import ActionbindError
@@ -26,7 +28,7 @@ from actionbind.metrics.correlation import slot_correlation
 from actionbind.metrics.ranking import duplicate_pairs, positive_ranks, ranking_metrics
 from actionbind.models.world_model import WorldModel
 from actionbind.precision import autocast, resolve_device, resolve_precision, tune_cpu_allocator
-from actionbind import runs
+from actionbind import interrupt, runs
 
 
 @torch.no_grad()
@@ -38,6 +40,7 @@ def encode_all(model: WorldModel, paths: PathSet, batch: int, device, precision:
     for s in range(0, E, batch):
         ep = torch.arange(s, min(E, s + batch), device=paths.store.device)
         for t in range(T + 1):
+            interrupt.check()
             with autocast(device, precision):
                 out[s:s + len(ep), t] = model.encode(paths.obs(ep, t).to(device)).float().cpu()
             if bar is not None:
@@ -55,6 +58,7 @@ def rollout_all(model: WorldModel, z0: torch.Tensor, actions: torch.Tensor, hori
         z = z0[s:s + batch].to(device)
         a = actions[s:s + batch].to(device)
         for t in range(H):
+            interrupt.check()
             with autocast(device, precision):
                 z = model.step(z, a[:, t]).float()
             if t + 1 in preds:
@@ -67,13 +71,27 @@ def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] =
              correlation: bool = True, batch: int = 1000, device: str = "auto", precision: str = "fp32",
              embeddings: str | Path | None = None, weights: str = "model.safetensors",
              save: bool = True, progress: bool = True) -> dict:
-    """Evaluate a run folder on an eval dataset; returns (and saves to ``eval.json``) the results."""
+    """Evaluate a run folder on an eval dataset; returns (and saves to ``eval.json``) the results. With ``save``
+    the run folder is this process's for the whole evaluation, and a failure leaves it unchanged."""
+    with runs.run_lock(run_dir) if save else contextlib.nullcontext():
+        return _evaluate(run_dir, data, horizons=horizons, ks=ks, dedup=dedup, ties=ties, negatives=negatives,
+                         correlation=correlation, batch=batch, device=device, precision=precision,
+                         embeddings=embeddings, weights=weights, save=save, progress=progress)
+
+
+def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlation, batch, device, precision,
+              embeddings, weights, save, progress) -> dict:
     t0 = time.perf_counter()
     dev = resolve_device(device)
     prec = resolve_precision(precision, dev)
     if dev.type == "cpu":
         tune_cpu_allocator()
+    if embeddings:
+        from actionbind.data import check_output
+
+        check_output(embeddings)
     model, cfg = runs.load_model(run_dir, weights, device=str(dev))
+    check_data(cfg, data, "eval", max(horizons))
     ep = load_episodes(data)
     paths = PathSet(ep, cfg.action_encoding)
     check_fits(cfg.model, paths.channels, paths.action_dim, ep.frames.shape[-2], cfg.action_encoding, str(data))

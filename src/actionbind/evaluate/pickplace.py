@@ -19,6 +19,7 @@ Follows FWM §IV-A (``docs/protocol.md``, pick and place):
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -28,6 +29,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from actionbind.data.checks import check_data
 from actionbind.data.pickplace.datasets import PickPlaceStates, action_vectors
 from actionbind.data.pickplace.negatives import CM, demo_arrays, demo_negatives
 from actionbind.data.pickplace.store import PickPlaceData, load_pickplace
@@ -36,7 +38,7 @@ from actionbind.errors import ActionbindError
 from actionbind.metrics.probe import position_summary, probe_positions, train_probe
 from actionbind.metrics.ranking import candidate_ranks, ranking_metrics
 from actionbind.precision import resolve_device
-from actionbind import runs
+from actionbind import interrupt, runs
 
 
 # -- encoding and rollouts ---------------------------------------------------------------------------------
@@ -101,8 +103,21 @@ def evaluate_fwm(run_dir: str | Path, data: Sequence[str | Path], *, probe_data:
     """Evaluate a factored run on demo files; returns (and saves to ``eval.json``) the results.
 
     ``goal_check_factory(data, e)`` -> callable (or None) replaces the simulator check (tests).
-    ``negatives_cache``: see :func:`demo_negatives`.
+    ``negatives_cache``: see :func:`demo_negatives`. With ``save`` the run folder is this process's for the
+    whole evaluation.
     """
+    kwargs = dict(probe_data=probe_data, probe_states=probe_states, probe_epochs=probe_epochs, probe_lr=probe_lr,
+                  probe_batch=probe_batch, probe_hidden=probe_hidden, ranking=ranking, eps_cm=eps_cm, copies=copies,
+                  max_tries=max_tries, simulate=simulate, attention_demos=attention_demos, seed=seed,
+                  weights=weights, batch=batch, device=device, negatives_cache=negatives_cache, workers=workers,
+                  goal_check_factory=goal_check_factory, save=save, progress=progress)
+    with runs.run_lock(run_dir) if save else contextlib.nullcontext():
+        return _evaluate_fwm(run_dir, data, **kwargs)
+
+
+def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, probe_lr, probe_batch, probe_hidden,
+                  ranking, eps_cm, copies, max_tries, simulate, attention_demos, seed, weights, batch, device,
+                  negatives_cache, workers, goal_check_factory, save, progress) -> dict:
     t0 = time.perf_counter()
     run_dir = Path(run_dir)
     dev = resolve_device(device)
@@ -112,6 +127,8 @@ def evaluate_fwm(run_dir: str | Path, data: Sequence[str | Path], *, probe_data:
     bit = cfg.model.action_type_bit
     if not data:
         raise ActionbindError("no demo files: pass --data DEMOS.h5 [...]")
+    for path in (*data, probe_data or cfg.train_data):      # every input readable before any work
+        check_data(cfg, path, "eval")
 
     # -- probe on the frozen model ------------------------------------------------------------------------
     pdata = load_pickplace(probe_data or cfg.train_data)
@@ -138,6 +155,7 @@ def evaluate_fwm(run_dir: str | Path, data: Sequence[str | Path], *, probe_data:
         alpha_enc, alpha_roll, types, cubes = [], [], [], []
         demos = [demo_arrays(d, e) for e in range(d.num_episodes)]
         for demo in tqdm(demos, desc=f"{task}: rollouts", unit=" demos", leave=False, disable=not progress):
+            interrupt.check()
             s = demo["states"]
             acts = model_actions(demo["actions"], demo["action_type"], bit)[None]   # [1, T, Da]
             zs, alpha = rollout(model, z_all[s[:1]], acts, dev)                     # [1, T+1, K, Dz]

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from actionbind.data.hdf5 import decode_attr
+from actionbind import interrupt
 from actionbind.data.pool import ordered_chunks
 from actionbind.envs.pickplace import config as C
 from actionbind.envs.pickplace.experts import NoisyDataPolicy, PlanExpert
@@ -218,6 +219,7 @@ def run_chunk(job: _Job, j: int, events=None) -> dict[str, Any]:
     t0, steps0 = time.perf_counter(), env.actions_taken
     kept, dropped = [], Counter()
     for attempt in range(j * job.chunk_size, (j + 1) * job.chunk_size):
+        interrupt.check()                              # in-process runs stop between attempts
         if job.kind == "train":
             r = train_episode(env, job.policy, job.seed, attempt)
         else:

@@ -1,0 +1,82 @@
+"""Checks of a data file against a training config, from the file's metadata alone, before any work starts.
+
+:func:`check_data` opens a file (no frames are read) and raises a one-line error naming the file, the
+mismatch and the fix when it cannot serve the config: wrong format for the model kind, another environment
+than the preset's, images or crops of another size or channel count, another action space, episodes shorter
+than the evaluation's horizon, or no state ids where the dedup needs them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from actionbind.errors import ActionbindError
+
+ENV_FAMILIES = {"Shapes": "shapes", "Cubes": "cubes", "Pong": "pong", "SpaceInvaders": "spaceinvaders",
+                "PickPlace": "pickplace"}
+"""Substring of a file's ``env_id`` -> the environment family presets name in ``TrainConfig.env``."""
+
+
+def env_family(env_id: str) -> str:
+    """``actionbind/ShapesEval-v0`` -> ``shapes``; ``ALE/Pong-v5`` -> ``pong`` ("" when unknown)."""
+    return next((fam for key, fam in ENV_FAMILIES.items() if key in str(env_id)), "")
+
+
+def describe(path: str | Path, kind: str) -> dict[str, Any]:
+    """Attributes and dataset shapes of a data file of model ``kind`` (cswm: episodes, fwm: pick and place)."""
+    from actionbind.data.hdf5 import decode_attr, open_dataset
+
+    if kind == "fwm":
+        from actionbind.data.pickplace.store import open_pickplace
+
+        opened = open_pickplace(path)
+    else:
+        opened = open_dataset(path)
+    with opened as f:
+        return {"attrs": {k: decode_attr(v) for k, v in f.attrs.items()},
+                "shapes": {k: tuple(f[k].shape) for k in f.keys()}}
+
+
+def check_data(cfg: Any, path: str | Path, role: str = "train", horizon: int = 10) -> dict[str, Any]:
+    """Raise a one-line :class:`ActionbindError` when ``path`` cannot serve as ``role`` data ("train" or
+    "eval") of the TrainConfig ``cfg``; returns the file's description."""
+    m = cfg.model
+    what = f"{role} data {path}"
+    if not Path(path).exists():
+        raise ActionbindError(f"{what}: no such file (`actionbind collect` writes it)")
+    info = describe(path, m.kind)
+    attrs, shapes = info["attrs"], info["shapes"]
+    fam = env_family(attrs.get("env_id", ""))
+    if cfg.env and fam != cfg.env:
+        raise ActionbindError(f"{what} comes from {attrs.get('env_id')!r} but the config trains a {cfg.env} model "
+                              f"(pick the {fam or 'matching'} preset, or pass --env {fam})")
+    if m.kind == "fwm":
+        crops = shapes["crops"]                                   # [S, K, 2, 3, n, n]
+        if crops[1] != m.num_slots or 7 * crops[2] != m.in_channels:
+            raise ActionbindError(f"{what}: states hold {crops[1]} objects with {7 * crops[2]} channels, the model "
+                                  f"expects {m.num_slots} and {m.in_channels}")
+        return info
+    frames = shapes["frames"]                                    # [E, T + stack, ...]
+    layout, stack = attrs.get("frame_layout", "HWC"), int(attrs.get("frame_stack", 1))
+    channels = (frames[-1] if layout == "HWC" else frames[2]) * stack
+    size = frames[2] if layout == "HWC" else frames[-1]
+    if channels != m.in_channels:
+        raise ActionbindError(f"{what}: observations have {channels} channels but --model.in-channels is "
+                              f"{m.in_channels}")
+    if size != m.image_size:
+        raise ActionbindError(f"{what}: frames are {size} px but --model.image-size is {m.image_size}")
+    steps = shapes["actions"][1]
+    n_actions = int(attrs.get("num_actions", 6 if "ram" in shapes else 20))
+    if cfg.action_encoding == "position":
+        if "positions" not in shapes:
+            raise ActionbindError(f"{what}: position-based actions need object positions, which this file does not "
+                                  "store (use --action-encoding onehot)")
+    elif n_actions != m.action_dim:
+        raise ActionbindError(f"{what}: {n_actions} discrete actions but --model.action-dim is {m.action_dim}")
+    if role == "eval":
+        if steps < horizon:
+            raise ActionbindError(f"{what}: episodes have {steps} steps, the evaluation rolls out {horizon}")
+        if cfg.eval_dedup != "none" and not attrs.get("state_id"):
+            raise ActionbindError(f"{what}: --eval-dedup {cfg.eval_dedup} needs state ids, which this file lacks")
+    return info
