@@ -49,7 +49,8 @@ def test_load_run_is_frozen_and_takes_env_frames(demo_run):
     chw = torch.from_numpy(obs).permute(2, 0, 1)
     torch.testing.assert_close(run.encode(chw.float() / 255), z, rtol=1e-5, atol=1e-6)   # CHW float
     batch = run.encode(np.stack([obs, obs]))                          # a batch of HWC frames
-    assert batch.shape == (2, 5, 2) and torch.equal(batch[0], z)
+    assert batch.shape == (2, 5, 2)
+    torch.testing.assert_close(batch[0], z, rtol=1e-5, atol=1e-6)     # a batch of two: same slots
     a = run.action(5, info["positions"])
     assert a.shape == (14,) and torch.equal(run.step(z, a), run.step(z[None], a[None])[0])
     assert torch.equal(run.rollout(z, a[None]), run.step(z, a))

@@ -73,10 +73,12 @@ def test_pong_collect_train_eval(tmp_path):
     assert "paper: pong-cswm" in p.stdout
     res = json.loads((tmp_path / "runs/pong/eval.json").read_text())
     assert res["dedup"] == "mask" and res["episodes"] == 6 and "duplicate_pairs" in res["horizons"]["1"]
-    # Shapes frames have 3 channels, the Atari models expect 6.
+    # Shapes data under an Atari preset: another environment, and 3 channels where the Atari models expect 6.
     run("collect", "shapes-eval", "--episodes", "5", "--out", "data/s.h5", cwd=tmp_path)
     p = run("train", "pong-hard", "--train-data", "data/s.h5", "--epochs", "1", cwd=tmp_path, ok=False)
-    assert p.returncode == 1 and "3 channels but model.in_channels is 6" in p.stderr
+    assert p.returncode == 1 and "comes from 'actionbind/ShapesEval-v0' but the config trains a pong model" in p.stderr
+    p = run("train", "pong-hard", "--train-data", "data/s.h5", "--env", "", "--epochs", "1", cwd=tmp_path, ok=False)
+    assert p.returncode == 1 and "3 channels but --model.in-channels is 6" in p.stderr
 
 
 def test_demo_smoke(tmp_path):

@@ -43,5 +43,5 @@ def test_batches_and_data_checks(pickplace_tiny):
     assert obs.shape == nxt.shape == (3, 6, 14, 18, 18) and a.shape == (3, 3)
     assert (a[:, :2].abs() <= 1).all() and set(a[:, 2].tolist()) <= {0.0, 1.0}
     assert len(data) < 40                                 # only the first episode's transitions
-    with pytest.raises(ActionbindError, match="model.in_channels"):
+    with pytest.raises(ActionbindError, match="--model.in-channels is 7"):
         train_mod.train(tiny(pickplace_tiny, run_name="bad", model=FWMConfig(in_channels=7)), progress=False)

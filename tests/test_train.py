@@ -74,7 +74,7 @@ def test_checkpoint_load_round_trip(shapes_data, tmp_path):
 def test_mismatched_model_and_data(shapes_data, tmp_path):
     with pytest.raises(ActionbindError, match="channels"):
         train_mod.train(tiny_cfg(shapes_data[0], tmp_path, model=ModelConfig(in_channels=6)), progress=False)
-    with pytest.raises(ActionbindError, match="action_dim"):
+    with pytest.raises(ActionbindError, match="--model.action-dim is 14"):
         train_mod.train(tiny_cfg(shapes_data[0], tmp_path, action_encoding="onehot"), progress=False)
     run = train_mod.train(tiny_cfg(shapes_data[0], tmp_path, epochs=1, run_name="m"), progress=False)
     cfgj = json.loads((run / "config.json").read_text())

@@ -313,11 +313,17 @@ class Tracker:
     """Optional Weights & Biases logging of a run (``--track``; ``pip install -e ".[track]"``): the config, the
     epoch scalars and the evaluation, under the run folder's name (resumed runs continue the same W&B run)."""
 
-    def __init__(self, cfg: TrainConfig, run_dir: Path):
+    @staticmethod
+    def require():
+        """The wandb module, or a one-line error naming the extra to install."""
         try:
             import wandb
         except ImportError:
             raise ActionbindError('--track needs Weights & Biases: pip install -e ".[track]"') from None
+        return wandb
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path):
+        wandb = self.require()
         self._wandb = wandb
         self._run = wandb.init(project=cfg.track_project, name=run_dir.name, id=run_dir.name.replace("__", "-"),
                                resume="allow", config=to_dict(cfg), dir=str(run_dir))

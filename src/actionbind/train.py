@@ -82,6 +82,8 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
     check_data(cfg, cfg.train_data, "train")
     if cfg.eval_data:
         check_data(cfg, cfg.eval_data, "eval")
+    if cfg.track:
+        runs.Tracker.require()
     created = resume is None and not (cfg.run_name and (Path(cfg.out_dir) / cfg.run_name).exists())
     if resume is None:
         run_dir = runs.new_run_dir(cfg, preset)
@@ -156,69 +158,70 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
     tb = SummaryWriter(str(run_dir / "tb"))
     if start_epoch == 0:
         tb.add_text("config", "```\n" + json.dumps(to_dict(cfg), indent=2) + "\n```")
-    tracker = runs.Tracker(cfg, run_dir) if cfg.track else None
-
     # -- loop ----------------------------------------------------------------------------------------
     batches = math.ceil(N / cfg.batch_size)
-    bar = tqdm(total=(cfg.epochs - start_epoch) * batches, desc=run_dir.name, unit="step", disable=not progress)
-    for epoch in range(start_epoch, cfg.epochs):
-        model.train()
-        t0 = time.perf_counter()
-        order = torch.randperm(N, generator=shuffle).to(device)
-        total = torch.zeros((), dtype=torch.float64, device=device)
-        for b in range(batches):
-            interrupt.check()                              # Ctrl-C / kill: stop between steps
-            idx = order[b * cfg.batch_size:(b + 1) * cfg.batch_size]
-            perm = torch.from_numpy(negatives.permutation(len(idx))).to(device)
-            try:
-                parts = train_step(model, opt, scaler, data.batch(idx), perm, device, precision, sigma=cfg.sigma,
-                                   hinge=cfg.hinge, mode=cfg.hinge_mode, joint=cfg.encode_passes == "joint")
-            except FloatingPointError as e:
-                raise ActionbindError(f"{e} at epoch {epoch} step {step} of {run_dir}: lower --lr or use "
-                                      "--precision fp32") from None
-            total += parts["loss"]
-            step += 1
-            if step % cfg.log_every == 0:
-                for k, v in parts.items():
-                    tb.add_scalar(f"train/{k}", v.item(), step)
-                bar.set_postfix(epoch=epoch, loss=f"{parts['loss'].item():.4f}")
-            bar.update(1)
-        score = total.item() / N
-        seconds = time.perf_counter() - t0
-        improved = score < best_score
-        spike = epoch >= SPIKE_AFTER and math.isfinite(best_score) and score > SPIKE_FACTOR * best_score
-        if spike:
-            tqdm.write(f"{run_dir.name}: epoch {epoch} loss {score:.3g} is {score / best_score:.1f}x the best so far "
-                       f"({best_score:.3g}): a loss spike" + (" (the selected weights stay the best epoch's)"
-                                                              if cfg.select_best else ""))
-        if improved or not cfg.select_best:
-            best_score = min(best_score, score)
-            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-        # -- checkpoint (weights first, trainer state last: a state file always has its weights) ------
-        runs.save_weights(model.state_dict(), run_dir / "last.safetensors")
-        runs.save_weights(best_state, run_dir / "model.safetensors")
-        runs.save_torch({"optimizer": opt.state_dict(), "shuffle_rng": shuffle.get_state(),
-                         "negatives_rng": negatives.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                         "epoch": epoch, "best_score": best_score, "step": step}, state_path)
-        # "loss" is the paper code's selection score, sum(batch losses) / N; mean_batch_loss is readable.
-        record = {"epoch": epoch, "step": step, "loss": score, "mean_batch_loss": total.item() / batches,
-                  "best_loss": best_score, "improved": improved, "loss_spike": spike,
-                  "seconds": seconds, "transitions_per_s": N / seconds}
-        runs.append_jsonl(run_dir / "metrics.jsonl", record)
-        # TensorBoard's epoch/<name> is metrics.jsonl's <name> (train/<part>: batch values every log_every steps)
-        scalars = {k: record[k] for k in ("loss", "mean_batch_loss", "best_loss", "seconds", "transitions_per_s")}
-        scalars["lr"] = opt.param_groups[0]["lr"]
-        for k, v in scalars.items():
-            tb.add_scalar(f"epoch/{k}", v, epoch)
-        tb.flush()
+    bar = tqdm(total=(cfg.epochs - start_epoch) * batches, desc=run_dir.name, unit=" steps", disable=not progress)
+    tracker = runs.Tracker(cfg, run_dir) if cfg.track else None
+    try:
+        for epoch in range(start_epoch, cfg.epochs):
+            model.train()
+            t0 = time.perf_counter()
+            order = torch.randperm(N, generator=shuffle).to(device)
+            total = torch.zeros((), dtype=torch.float64, device=device)
+            for b in range(batches):
+                interrupt.check()                              # Ctrl-C / kill: stop between steps
+                idx = order[b * cfg.batch_size:(b + 1) * cfg.batch_size]
+                perm = torch.from_numpy(negatives.permutation(len(idx))).to(device)
+                try:
+                    parts = train_step(model, opt, scaler, data.batch(idx), perm, device, precision, sigma=cfg.sigma,
+                                       hinge=cfg.hinge, mode=cfg.hinge_mode, joint=cfg.encode_passes == "joint")
+                except FloatingPointError as e:
+                    raise ActionbindError(f"{e} at epoch {epoch} step {step} of {run_dir}: lower --lr or use "
+                                          "--precision fp32") from None
+                total += parts["loss"]
+                step += 1
+                if step % cfg.log_every == 0:
+                    for k, v in parts.items():
+                        tb.add_scalar(f"train/{k}", v.item(), step)
+                    bar.set_postfix(epoch=epoch, loss=f"{parts['loss'].item():.4f}")
+                bar.update(1)
+            score = total.item() / N
+            seconds = time.perf_counter() - t0
+            improved = score < best_score
+            spike = epoch >= SPIKE_AFTER and math.isfinite(best_score) and score > SPIKE_FACTOR * best_score
+            if spike:
+                tqdm.write(f"{run_dir.name}: epoch {epoch} loss {score:.3g} is {score / best_score:.1f}x the best so far "
+                           f"({best_score:.3g}): a loss spike" + (" (the selected weights stay the best epoch's)"
+                                                                  if cfg.select_best else ""))
+            if improved or not cfg.select_best:
+                best_score = min(best_score, score)
+                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            # -- checkpoint (weights first, trainer state last: a state file always has its weights) ------
+            runs.save_weights(model.state_dict(), run_dir / "last.safetensors")
+            runs.save_weights(best_state, run_dir / "model.safetensors")
+            runs.save_torch({"optimizer": opt.state_dict(), "shuffle_rng": shuffle.get_state(),
+                             "negatives_rng": negatives.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                             "epoch": epoch, "best_score": best_score, "step": step}, state_path)
+            # "loss" is the paper code's selection score, sum(batch losses) / N; mean_batch_loss is readable.
+            record = {"epoch": epoch, "step": step, "loss": score, "mean_batch_loss": total.item() / batches,
+                      "best_loss": best_score, "improved": improved, "loss_spike": spike,
+                      "seconds": seconds, "transitions_per_s": N / seconds}
+            runs.append_jsonl(run_dir / "metrics.jsonl", record)
+            # TensorBoard's epoch/<name> is metrics.jsonl's <name> (train/<part>: batch values every log_every steps)
+            scalars = {k: record[k] for k in ("loss", "mean_batch_loss", "best_loss", "seconds", "transitions_per_s")}
+            scalars["lr"] = opt.param_groups[0]["lr"]
+            for k, v in scalars.items():
+                tb.add_scalar(f"epoch/{k}", v, epoch)
+            tb.flush()
+            if tracker is not None:
+                tracker.log({f"epoch/{k}": v for k, v in scalars.items()}, step=step)
+            if stop_after_epoch is not None and epoch + 1 >= stop_after_epoch:
+                break
+            if deadline is not None and time.time() + seconds > deadline:
+                break
+    finally:                                         # also on errors: no writer left on a removed folder
+        bar.close()
+        tb.close()
         if tracker is not None:
-            tracker.log({f"epoch/{k}": v for k, v in scalars.items()}, step=step)
-        if stop_after_epoch is not None and epoch + 1 >= stop_after_epoch:
-            break
-        if deadline is not None and time.time() + seconds > deadline:
-            break
-    bar.close()
-    tb.close()
-    if tracker is not None:
-        tracker.finish()
+            tracker.finish()
     return run_dir

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from actionbind.envs import cubes_fast as cf
 from actionbind.envs import cubes_render as cr
 
 MPL_OK = (3, 7) <= tuple(int(v) for v in matplotlib.__version__.split(".")[:2]) < (3, 9)
@@ -24,7 +25,7 @@ def md5(frame):
 
 @pytest.fixture(scope="module")
 def fast():
-    return cr.fast_renderer()
+    return cf.fast_renderer()
 
 
 def assert_same(positions, fast):
@@ -45,7 +46,7 @@ def test_reference_golden_checksums(positions, digest, total):
 @needs_mpl_37_38
 @pytest.mark.parametrize("positions, digest, total", GOLDEN, ids=["frame0", "frame1"])
 def test_fast_golden_checksums(positions, digest, total, fast):
-    frame = cr.render_cubes_fast(positions)
+    frame = cf.render_cubes_fast(positions)
     assert (md5(frame), int(frame.sum())) == (digest, total)
 
 

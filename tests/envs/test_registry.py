@@ -24,6 +24,7 @@ def test_the_five_envs_are_registered():
 
 @pytest.mark.parametrize("env_id", IDS)
 @pytest.mark.filterwarnings("ignore:.*symmetric and normalized space")
+@pytest.mark.filterwarnings("ignore:.*not in the possible render_modes")
 def test_check_env_and_render_modes(env_id):
     needs(env_id)
     assert registry[env_id].max_episode_steps, env_id
@@ -43,7 +44,7 @@ def test_check_env_and_render_modes(env_id):
     finally:
         plain.close()
     with pytest.raises(Exception, match="render_mode"):
-        gym.make(env_id, render_mode="human").unwrapped
+        gym.make(env_id, render_mode="ascii")
 
 
 def _rollout(env_id, seed, steps=3):

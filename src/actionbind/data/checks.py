@@ -54,8 +54,8 @@ def check_data(cfg: Any, path: str | Path, role: str = "train", horizon: int = 1
     if m.kind == "fwm":
         crops = shapes["crops"]                                   # [S, K, 2, 3, n, n]
         if crops[1] != m.num_slots or 7 * crops[2] != m.in_channels:
-            raise ActionbindError(f"{what}: states hold {crops[1]} objects with {7 * crops[2]} channels, the model "
-                                  f"expects {m.num_slots} and {m.in_channels}")
+            raise ActionbindError(f"{what}: states hold {crops[1]} objects of {7 * crops[2]} channels, but "
+                                  f"--model.num-slots is {m.num_slots} and --model.in-channels is {m.in_channels}")
         return info
     frames = shapes["frames"]                                    # [E, T + stack, ...]
     layout, stack = attrs.get("frame_layout", "HWC"), int(attrs.get("frame_stack", 1))

@@ -155,8 +155,10 @@ def render_state(positions: np.ndarray, render_type: str = "shapes", renderer: s
     """The uint8 [50, 50, 3] frame of a state, without an env (used by parallel collection)."""
     if render_type == "shapes":
         return render_shapes(positions)
-    from actionbind.envs import cubes_render
-
     if renderer == "reference":
-        return cubes_render.render_cubes_reference(positions)
-    return cubes_render.render_cubes_fast(positions)
+        from actionbind.envs.cubes_render import render_cubes_reference
+
+        return render_cubes_reference(positions)
+    from actionbind.envs.cubes_fast import render_cubes_fast
+
+    return render_cubes_fast(positions)
