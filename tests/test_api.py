@@ -20,11 +20,11 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 
 @pytest.fixture(scope="module")
 def demo_run(shapes_data, tmp_path_factory):
-    """A tiny run where the README expects the demo's: demo/runs/shapes-hard-demo__seed0."""
+    """A tiny run where the README expects the demo's: demo/runs/shapes-hard-demo__seed0__e10."""
     d = tmp_path_factory.mktemp("api")
     cfg = replace(presets.get(presets.TRAIN, "shapes-hard-demo", "train"), train_data=shapes_data[0], eval_data="",
                   epochs=1, batch_size=200, precision="fp32", out_dir=str(d / "demo/runs"),
-                  run_name="shapes-hard-demo__seed0")
+                  run_name="shapes-hard-demo__seed0__e10")
     train(cfg, preset="shapes-hard-demo", progress=False)
     return d
 
@@ -39,7 +39,7 @@ def test_readme_library_example_runs_verbatim(demo_run, monkeypatch, capsys):
 
 
 def test_load_run_is_frozen_and_takes_env_frames(demo_run):
-    run = actionbind.load_run(demo_run / "demo/runs/shapes-hard-demo__seed0")
+    run = actionbind.load_run(demo_run / "demo/runs/shapes-hard-demo__seed0__e10")
     assert not run.model.training and not any(p.requires_grad for p in run.model.parameters())
     assert run.preset == "shapes-hard-demo" and run.config.model.binding == "hard"
     env = gym.make("actionbind/ShapesEval-v0")
@@ -59,7 +59,7 @@ def test_load_run_is_frozen_and_takes_env_frames(demo_run):
 
 
 def test_load_run_errors(demo_run):
-    run = actionbind.load_run(demo_run / "demo/runs/shapes-hard-demo__seed0")
+    run = actionbind.load_run(demo_run / "demo/runs/shapes-hard-demo__seed0__e10")
     with pytest.raises(ActionbindError, match="do not fit the model"):
         run.encode(np.zeros((40, 40, 3), np.uint8))
     with pytest.raises(ActionbindError, match="info\\['positions'\\]"):

@@ -2,8 +2,6 @@
 
 import json
 import os
-import subprocess
-import sys
 import time
 
 import pytest
@@ -13,17 +11,9 @@ from actionbind import results, sweep
 from actionbind.config import train_config_from_dict
 from actionbind.errors import ActionbindError
 from actionbind.train import train
+from test_cli import run
 
 TINY = ["--epochs", "2", "--batch-size", "200", "--precision", "fp32"]
-
-
-def run(*args, cwd, ok=True):
-    env = dict(os.environ, PYTHONWARNINGS="ignore")
-    p = subprocess.run([sys.executable, "-m", "actionbind.cli", *args], cwd=cwd, capture_output=True, text=True,
-                       env=env, timeout=900)
-    if ok:
-        assert p.returncode == 0, p.stderr[-3000:]
-    return p
 
 
 @pytest.fixture

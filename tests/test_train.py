@@ -127,3 +127,18 @@ def test_requested_compiled_kernels_are_recorded(shapes_data, tmp_path):
 def test_auto_kernels_engage_only_for_large_batches():
     assert not kernels.engages(128, 5) and kernels.engages(1024, 5) and kernels.engages(256, 1)
     assert not kernels.engages(256, 5, patch_encoder=False)          # the Cubes setting: no kernel reaches its size
+
+
+def test_loss_spike_rule():
+    from actionbind.train import SPIKE_AFTER, SPIKE_FACTOR, loss_spike
+
+    assert loss_spike(SPIKE_AFTER, SPIKE_FACTOR * 0.04 + 1e-9, 0.04)          # the paper code's 0.042 -> 0.106
+    assert not loss_spike(SPIKE_AFTER, SPIKE_FACTOR * 0.04, 0.04)
+    assert not loss_spike(SPIKE_AFTER - 1, 10.0, 0.04)                          # early epochs move a lot
+    assert not loss_spike(SPIKE_AFTER, 10.0, float("inf"))
+
+
+def test_epochs_record_the_spike_flag(shapes_data, tmp_path):
+    run = train_mod.train(tiny_cfg(shapes_data[0], tmp_path, epochs=1, run_name="s"), progress=False)
+    line = json.loads((run / "metrics.jsonl").read_text().splitlines()[0])
+    assert line["loss_spike"] is False and line["epoch"] == 0

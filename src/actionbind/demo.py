@@ -5,10 +5,10 @@ C-SWM baseline and hard attention with the ``shapes-cswm-demo`` / ``shapes-hard-
 at 1/5/10 steps ranked over all 10,000 eval episodes, and prints them beside the paper's Table 1 rows.
 
 What differs from the paper's protocol, to fit a few CPU minutes: both models have hidden width 128 instead of
-512, learn at lr 1e-3 instead of 5e-4, and train for 5 (C-SWM) and 10 (hard attention) epochs instead of 100.
-Hard attention has bound its slots to the objects by then (its 1-step Hits@1 is near 100%); C-SWM has already
-collapsed its slots onto each other (slot correlation near 1) as it does at the full protocol. The full
-protocol is ``actionbind sweep shapes-cswm shapes-hard --seeds 0-19``.
+512, learn at lr 1e-3 instead of 5e-4, and train for 10 epochs instead of 100. Hard attention has bound its
+slots to the objects by then (its slots separate after about 8 epochs here); C-SWM, whose copied action cannot
+say which slot moves, is ranked far lower. The full protocol is
+``actionbind sweep shapes-cswm shapes-hard --seeds 0-19``.
 """
 
 from __future__ import annotations
@@ -59,7 +59,8 @@ def run_demo(cfg: DemoConfig) -> dict:
         base = presets.get(presets.TRAIN, name, "train")
         base = replace(base, epochs=cfg.epochs or base.epochs)
         tcfg = replace(base, train_data=str(train_path), eval_data=str(eval_path), seed=cfg.seed,
-                       precision=cfg.precision, out_dir=str(work / "runs"), run_name=f"{name}__seed{cfg.seed}")
+                       precision=cfg.precision, out_dir=str(work / "runs"),
+                       run_name=f"{name}__seed{cfg.seed}__e{base.epochs}")
         run_dir = Path(tcfg.out_dir) / tcfg.run_name
         t = time.perf_counter()
         if (run_dir / "trainer_state.pt").exists():
@@ -73,7 +74,7 @@ def run_demo(cfg: DemoConfig) -> dict:
         rows[f"{presets.paper_preset(name)} (paper, 20 seeds)"] = presets.paper_row(name)
     print()
     print(f"Shapes, {cfg.train_episodes} train episodes, seed {cfg.seed}, ranked among {cfg.eval_episodes} eval "
-          "episodes; demo models: hidden 128, lr 1e-3, 5 / 10 epochs (paper: hidden 512, lr 5e-4, 100 epochs)")
+          "episodes; demo models: hidden 128, lr 1e-3, 10 epochs (paper: hidden 512, lr 5e-4, 100 epochs)")
     print(format_table(rows))
     for name, res in rows.items():
         if res.get("binding"):

@@ -87,8 +87,8 @@ TRAIN: dict[str, tuple[str, TrainConfig]] = {
     "shapes-hard-quick": ("quick demo: Shapes hard attention on the small data sets, 8 epochs",
                           replace(_shapes, train_data="data/shapes-train-small.h5",
                                   eval_data="data/shapes-eval-small.h5", epochs=8, model=_model("hard", "small"))),
-    "shapes-cswm-demo": ("the demo's C-SWM: Shapes, hidden width 128, lr 1e-3, 5 epochs (not a paper setting)",
-                         replace(_shapes, epochs=5, lr=1e-3, model=ModelConfig(binding="copy", hidden=128))),
+    "shapes-cswm-demo": ("the demo's C-SWM: Shapes, hidden width 128, lr 1e-3, 10 epochs (not a paper setting)",
+                         replace(_shapes, epochs=10, lr=1e-3, model=ModelConfig(binding="copy", hidden=128))),
     "shapes-hard-demo": ("the demo's hard attention: Shapes, hidden width 128, lr 1e-3, 10 epochs (not a paper "
                          "setting)", replace(_shapes, epochs=10, lr=1e-3, model=ModelConfig(binding="hard", hidden=128))),
     **{f"{g}-{b}": (f"Table 1, {name}, {label}", _atari(g, binding))

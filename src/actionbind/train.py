@@ -60,6 +60,12 @@ SPIKE_FACTOR, SPIKE_AFTER = 2.0, 3
 loss spike in the log and in metrics.jsonl (``loss_spike``); training goes on."""
 
 
+def loss_spike(epoch: int, score: float, best: float) -> bool:
+    """Whether an epoch's loss is a spike: over SPIKE_FACTOR times the best earlier epoch's, from epoch
+    SPIKE_AFTER on (a loss that explodes but stays finite)."""
+    return epoch >= SPIKE_AFTER and math.isfinite(best) and score > SPIKE_FACTOR * best
+
+
 def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
     np.random.seed(seed)
@@ -188,7 +194,7 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
             score = total.item() / N
             seconds = time.perf_counter() - t0
             improved = score < best_score
-            spike = epoch >= SPIKE_AFTER and math.isfinite(best_score) and score > SPIKE_FACTOR * best_score
+            spike = loss_spike(epoch, score, best_score)
             if spike:
                 tqdm.write(f"{run_dir.name}: epoch {epoch} loss {score:.3g} is {score / best_score:.1f}x the best so far "
                            f"({best_score:.3g}): a loss spike" + (" (the selected weights stay the best epoch's)"
