@@ -136,6 +136,9 @@ CASES = [
 
 @pytest.mark.parametrize("args,code,message", CASES, ids=[" ".join(c[0])[:60] for c in CASES])
 def test_bad_input(base, tmp_path, monkeypatch, capsys, args, code, message):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "wandb", None)  # as without the [track] extra, installed or not
     work = tmp_path / "w"
     shutil.copytree(base, work, symlinks=True)
     monkeypatch.chdir(work)

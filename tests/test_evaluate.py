@@ -59,3 +59,20 @@ def test_copy_binding_has_a_slot_fit_but_no_binding(shapes_data, tmp_path):
 def test_evaluate_run_without_eval_data(shapes_data, tmp_path):
     cfg = TrainConfig(train_data=shapes_data[0], epochs=1, batch_size=200, precision="fp32", out_dir=str(tmp_path))
     assert evaluate_run(train(cfg, progress=False)) is None
+
+
+def test_tensorboard_has_epoch_eval_and_hparams(hard_run):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    evaluate_run(hard_run)
+    ea = EventAccumulator(str(hard_run / "tb"))
+    ea.Reload()
+    tags = set(ea.Tags()["scalars"])
+    assert {"epoch/loss", "epoch/lr", "epoch/seconds", "epoch/transitions_per_s", "eval/1-step/hits@1",
+            "eval/10-step/mrr", "eval/slot_correlation", "eval/binding_accuracy"} <= tags
+    import json
+    first = json.loads((hard_run / "metrics.jsonl").read_text().splitlines()[0])
+    assert ea.Scalars("epoch/loss")[0].value == pytest.approx(first["loss"], rel=1e-6)   # one meaning per name
+    hp = EventAccumulator(str(hard_run / "tb" / "hparams"))
+    hp.Reload()
+    assert "hparam/eval/1-step/hits@1" in hp.Tags()["scalars"]
