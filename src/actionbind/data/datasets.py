@@ -57,7 +57,12 @@ def frames_chw(ep: Episodes) -> torch.Tensor:
 
 
 class FrameStore:
-    """All frames of a dataset as uint8 [E*F, C, H, W]; observations are stacks of consecutive frames."""
+    """All frames of a dataset as uint8 [E*F, C, H, W]; observations are stacks of consecutive frames.
+
+    Args:
+        ep: the episodes, as loaded (HWC frames are converted to CHW once).
+        device: where the frames live.
+    """
 
     def __init__(self, ep: Episodes, device: str | torch.device = "cpu"):
         f = frames_chw(ep)                                       # [E, F, C, H, W]
@@ -118,7 +123,13 @@ class TransitionSet:
 
 
 class PathSet:
-    """Evaluation paths: obs_0, the actions a_0..a_{T-1}, and every later observation and state id."""
+    """Evaluation paths: obs_0, the actions a_0..a_{T-1}, and every later observation and state id.
+
+    Args:
+        ep: the eval episodes, as loaded.
+        action_encoding: ``position`` or ``onehot`` (see :func:`encode_actions`).
+        device: where frames and actions live.
+    """
 
     def __init__(self, ep: Episodes, action_encoding: str, device: str | torch.device = "cpu"):
         self.store = FrameStore(ep, device)

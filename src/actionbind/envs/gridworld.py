@@ -91,7 +91,14 @@ def position_action(action: int | np.ndarray, positions: np.ndarray) -> np.ndarr
 
 
 class GridWorld(gym.Env):
-    """Shapes / Cubes block pushing (see the module docstring for the full description)."""
+    """Shapes / Cubes block pushing (see the module docstring for the full description).
+
+    Args:
+        render_type: ``shapes`` (2D Shapes) or ``cubes`` (3D Cubes).
+        renderer: Cubes frames from the ``fast`` replay or the matplotlib ``reference`` (identical bytes).
+        legacy: draw positions as the paper's code does (one RNG carried across episodes), for its exact data.
+        render_mode: None (default) or ``rgb_array`` (``render()`` returns the frame).
+    """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 

@@ -40,7 +40,14 @@ def map_size(kind: str, image_size: int) -> int:
 
 
 class Encoder(nn.Module):
-    """Image -> slots. The last Linear runs in fp32 so slot embeddings never pass through bf16."""
+    """Image -> slots. The last Linear runs in fp32 so slot embeddings never pass through bf16.
+
+    Args:
+        kind: object extractor, small (Shapes), medium (Atari) or large (Cubes).
+        in_channels: channels of one observation; image_size: its side length.
+        num_slots: K, one feature map and one embedding per slot; embed_dim: D.
+        hidden: width of the object MLP; cnn_hidden: channels of the extractor CNN.
+    """
 
     def __init__(self, kind: str, in_channels: int, image_size: int, num_slots: int, embed_dim: int,
                  hidden: int = 512, cnn_hidden: int = 32):

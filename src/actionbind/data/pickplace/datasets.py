@@ -56,7 +56,12 @@ def action_vectors(xy: np.ndarray, action_type: np.ndarray, type_bit: bool = Fal
 
 
 class PickPlaceStates:
-    """Every state of a pick-and-place file on a device; :meth:`obs` builds model inputs by state index."""
+    """Every state of a pick-and-place file on a device; :meth:`obs` builds model inputs by state index.
+
+    Args:
+        data: the loaded file.
+        device: where crops, boxes, held flags and positions live.
+    """
 
     def __init__(self, data: PickPlaceData, device: str | torch.device = "cpu"):
         self.data = data
