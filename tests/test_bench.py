@@ -51,3 +51,21 @@ def test_speedups_pair_each_fast_row_with_its_reference():
     assert out[("bf16", "compiled")]["speedup_over_eager_kernels"] == pytest.approx(2.0)
     assert out[("bf16", "eager")]["speedup_over_fp32_reference"] == pytest.approx(10.0)
     assert "speedup_over_eager_kernels" not in out[("bf16", "eager")]
+
+
+@pytest.mark.parametrize("slots", [3, 5])
+def test_medium_encoder_step_is_the_atari_model(slots):
+    """The medium (Atari) rows train the Atari presets' model: 6 x 50 x 50 frame pairs, K slots, D = 4 and
+    one-hot actions of 6."""
+    from actionbind.bench import _batch, label, model_config
+
+    cfg = model_config("medium", "hard", slots)
+    assert (cfg.encoder, cfg.in_channels, cfg.num_slots, cfg.embed_dim, cfg.action_dim) == ("medium", 6, slots, 4, 6)
+    obs, a, nxt, _ = _batch(cfg, 8)
+    assert obs.shape == nxt.shape == (8, 6, 50, 50) and obs.dtype == torch.uint8
+    assert torch.equal(a.sum(1), torch.ones(8)) and a.shape == (8, 6)
+    step, flops = train_step_closure(cfg, 8, "fp32", "eager")
+    before = [p.detach().clone() for p in step.model.parameters()]
+    step()
+    assert flops > 0 and any(not torch.equal(p, q) for p, q in zip(step.model.parameters(), before))
+    assert label({"encoder": "medium", "slots": slots}).strip() == f"medium-K{slots}"

@@ -1,5 +1,7 @@
 """Device and precision resolution, autocast and the allocator tuning."""
 
+import sys
+
 import pytest
 import torch
 
@@ -51,3 +53,20 @@ def test_allocator_tuning_is_idempotent_and_can_be_turned_off(monkeypatch):
     monkeypatch.setattr(precision, "_allocator_tuning", None)
     monkeypatch.setenv("ACTIONBIND_MALLOC", "default")
     assert precision.tune_cpu_allocator() == "default"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc only")
+@pytest.mark.parametrize("mode, expect", [("heap", "mmap_max=0"), ("threshold", "mmap_threshold=32MiB")])
+def test_allocator_modes(monkeypatch, mode, expect):
+    monkeypatch.setattr(precision, "_allocator_tuning", None)
+    monkeypatch.setenv("ACTIONBIND_MALLOC", mode)
+    assert expect in precision.tune_cpu_allocator()
+    big = torch.ones(64 << 20, dtype=torch.uint8)      # above any mmap threshold: served either way
+    assert int(big.sum()) == 64 << 20
+
+
+def test_allocator_mode_is_checked(monkeypatch):
+    monkeypatch.setattr(precision, "_allocator_tuning", None)
+    monkeypatch.setenv("ACTIONBIND_MALLOC", "jemalloc")
+    with pytest.raises(ActionbindError, match="ACTIONBIND_MALLOC must be one of heap, threshold, default"):
+        precision.tune_cpu_allocator()

@@ -43,11 +43,13 @@ from actionbind.train import train_step
 class BenchConfig:
     models: tuple[str, ...] = ("copy", "soft", "hard")
     """Bindings to benchmark."""
-    encoders: tuple[str, ...] = ("small", "large", "fwm")
-    """Encoders to benchmark (small: Shapes, large: Cubes, fwm: the factored pick-and-place model with
-    one GNN layer, copy and soft bindings only)."""
+    encoders: tuple[str, ...] = ("small", "medium", "large", "fwm")
+    """Encoders to benchmark (small: Shapes, medium: Atari, 6 x 50 x 50 frame pairs and one-hot actions of 6,
+    large: Cubes, fwm: the factored pick-and-place model with one GNN layer, copy and soft bindings only)."""
+    atari_slots: tuple[int, ...] = (3, 5)
+    """Slot counts of the medium (Atari) encoder: Pong 3, Space Invaders 5."""
     batch: int = 1024
-    """Batch size for the small encoder (the paper's 1024)."""
+    """Batch size for the small and medium encoders (the paper's 1024)."""
     large_batch: int = 256
     """Batch size for the large encoder and the factored model (Fig. 1: 256)."""
     steps: int = 9
@@ -109,16 +111,32 @@ def matmul_peaks(precision: str, device: torch.device = torch.device("cpu")) -> 
     return out
 
 
+def model_config(encoder: str, binding: str, slots: int = 5) -> ModelConfig | FWMConfig:
+    """The benchmarked model of an encoder: small (Shapes) and large (Cubes) with the presets' 14-dim
+    position actions, medium as the Atari presets (``slots`` objects, D = 4, one-hot actions of 6), fwm the
+    factored model."""
+    if encoder == "fwm":
+        return FWMConfig(binding=binding)
+    if encoder == "medium":
+        return ModelConfig(binding=binding, encoder="medium", in_channels=6, num_slots=slots, embed_dim=4,
+                           action_dim=6)
+    return ModelConfig(binding=binding, encoder=encoder)
+
+
 def _batch(cfg: ModelConfig, B: int):
-    """uint8 frames, as the training loop feeds the C-SWM encoders."""
+    """uint8 frames, as the training loop feeds the C-SWM encoders; one-hot actions of 6 (Atari) or the
+    grid worlds' three one-hot groups (5 + 5 + 4)."""
     g = torch.Generator().manual_seed(0)
     obs = torch.randint(0, 256, (B, cfg.in_channels, 50, 50), generator=g, dtype=torch.uint8)
     nxt = torch.randint(0, 256, (B, cfg.in_channels, 50, 50), generator=g, dtype=torch.uint8)
     a = torch.zeros(B, cfg.action_dim)
     r = torch.arange(B)
-    a[r, torch.randint(0, 5, (B,), generator=g)] = 1
-    a[r, 5 + torch.randint(0, 5, (B,), generator=g)] = 1
-    a[r, 10 + torch.randint(0, 4, (B,), generator=g)] = 1
+    if cfg.action_dim == 6:
+        a[r, torch.randint(0, 6, (B,), generator=g)] = 1
+    else:
+        a[r, torch.randint(0, 5, (B,), generator=g)] = 1
+        a[r, 5 + torch.randint(0, 5, (B,), generator=g)] = 1
+        a[r, 10 + torch.randint(0, 4, (B,), generator=g)] = 1
     return obs, a, nxt, torch.randperm(B, generator=g)
 
 
@@ -175,12 +193,13 @@ def time_interleaved(steps: dict[str, Callable[[], None]], rounds: dict[str, int
 def bench_training(cfg: BenchConfig, precision: str, device: torch.device = torch.device("cpu")) -> list[dict]:
     rows = []
     compiled = resolve_kernels(cfg.kernels, device)
-    for enc in cfg.encoders:
-        B = cfg.batch if enc == "small" else cfg.large_batch
+    cases = [(enc, k) for enc in cfg.encoders for k in (cfg.atari_slots if enc == "medium" else (0,))]
+    for enc, slots in cases:
+        B = cfg.batch if enc in ("small", "medium") else cfg.large_batch
         for binding in cfg.models:
             if enc == "fwm" and binding not in ("copy", "soft"):
                 continue
-            mcfg = FWMConfig(binding=binding) if enc == "fwm" else ModelConfig(binding=binding, encoder=enc)
+            mcfg = model_config(enc, binding, slots)
             # the kernels training would run: eager for the factored model and where no kernel reaches its size
             kern = compiled if build_model(mcfg).kernels_engage(B) else "eager"
             # (path, precision, kernels): the fast path as training runs it, then its eager-kernel form, fp32,
@@ -198,12 +217,19 @@ def bench_training(cfg: BenchConfig, precision: str, device: torch.device = torc
                 sec = secs[(path, prec, k)]
                 r = {"ms_per_step": 1000 * sec, "transitions_per_s": B / sec, "flops_per_step": flops[(path, prec, k)],
                      "flop_per_s": flops[(path, prec, k)] / sec}
-                r.update(model=binding, encoder=enc, batch=B, path=path, precision=prec, kernels=k, device=str(device))
+                r.update(model=binding, encoder=enc, slots=mcfg.num_slots, batch=B, path=path, precision=prec,
+                         kernels=k, device=str(device))
                 rows.append(r)
-                print(f"  {enc:5s} {binding:4s} {path:9s} {prec:4s} {k:8s} {r['ms_per_step']:9.1f} ms/step "
+                print(f"  {label(r)} {binding:4s} {path:9s} {prec:4s} {k:8s} {r['ms_per_step']:9.1f} ms/step "
                       f"{r['transitions_per_s']:8.0f} tr/s {r['flops_per_step'] / 1e9:7.1f} GFLOP "
                       f"{r['flop_per_s'] / 1e9:7.1f} GFLOP/s", flush=True)
     return rows
+
+
+def label(row: dict) -> str:
+    """Encoder name of a result row, with K for the medium (Atari) encoder: ``medium-K3``."""
+    name = f"{row['encoder']}-K{row['slots']}" if row["encoder"] == "medium" else row["encoder"]
+    return f"{name:9s}"
 
 
 def speedups(rows: list[dict]) -> list[dict]:
@@ -213,9 +239,11 @@ def speedups(rows: list[dict]) -> list[dict]:
     for r in rows:
         if r["path"] != "fast":
             continue
-        same = [x for x in rows if x["model"] == r["model"] and x["encoder"] == r["encoder"]]
+        key = lambda x: (x["model"], x["encoder"], x.get("slots"))
+        same = [x for x in rows if key(x) == key(r)]
         ref = [x for x in same if x["path"] == "reference"]
-        s = {"model": r["model"], "encoder": r["encoder"], "precision": r["precision"], "kernels": r["kernels"]}
+        s = {"model": r["model"], "encoder": r["encoder"], "slots": r.get("slots"), "precision": r["precision"],
+             "kernels": r["kernels"]}
         if ref:
             s["speedup_over_fp32_reference"] = ref[0]["ms_per_step"] / r["ms_per_step"]
         eager = [x for x in same if x["path"] == "fast" and x["precision"] == r["precision"] and x["kernels"] == "eager"]
@@ -298,9 +326,9 @@ def run_bench(cfg: BenchConfig) -> dict:
         parts = [f"{s['speedup_over_fp32_reference']:.1f}x over the fp32 reference"] if "speedup_over_fp32_reference" in s else []
         if "speedup_over_eager_kernels" in s:
             parts.append(f"{s['speedup_over_eager_kernels']:.2f}x over eager kernels")
-        print(f"  speed-up {s['encoder']:5s} {s['model']:4s} fast {s['precision']:4s} {s['kernels']:8s}: " + ", ".join(parts))
+        print(f"  speed-up {label(s)} {s['model']:4s} fast {s['precision']:4s} {s['kernels']:8s}: " + ", ".join(parts))
     for r in rows:
-        print(f"  {r['encoder']:5s} {r['model']:4s} {r['path']:9s} {r['precision']:4s} {r['kernels']:8s}: "
+        print(f"  {label(r)} {r['model']:4s} {r['path']:9s} {r['precision']:4s} {r['kernels']:8s}: "
               f"{100 * r['peak_fraction']:.0f}% of the {r['precision']} matmul peak")
     if cfg.eval_episodes:
         results["eval"] = bench_eval(cfg.eval_episodes, precision, device)

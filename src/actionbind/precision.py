@@ -68,27 +68,45 @@ def autocast(device: torch.device, precision: str):
     return torch.autocast(device.type, dtype=dtype)
 
 
-_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3   # glibc mallopt parameters (malloc.h)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD, _M_MMAP_MAX = -1, -3, -4   # glibc mallopt parameters (malloc.h)
 _allocator_tuning: str | None = None
+ALLOCATOR_MODES = ("heap", "threshold", "default")
 
 
 def tune_cpu_allocator() -> str:
     """Keep large CPU temporaries in glibc's heap instead of fresh ``mmap`` pages.
 
-    A training step allocates and frees tens of tensors of 10-40 MB. By default glibc serves those with
-    ``mmap`` and returns them with ``munmap``, so every step page-faults (and zeroes) them again; raising the
-    mmap threshold to its maximum (32 MiB) and the trim threshold to 1 GiB lets freed blocks be reused. Measured
-    here: a Shapes hard-attention step 223 -> 204 ms (bf16, 2 cores). Process-wide and idempotent; set
-    ``ACTIONBIND_MALLOC=default`` to leave the allocator alone. Returns what was done (for run metadata).
+    A training step allocates and frees tens of tensors of 10-80 MB. By default glibc serves those with
+    ``mmap`` and returns them with ``munmap``, so every step page-faults (and zeroes) them again. Modes, from
+    ``ACTIONBIND_MALLOC``:
+
+    * ``heap`` (default): no ``mmap`` for any size (``M_MMAP_MAX`` 0) and a 1 GiB trim threshold, so freed
+      blocks of every size are reused. Measured on a 2-core AVX-512 host without AMX, fp32, processes
+      alternated: the Cubes encoder's forward and backward at batch 256, 2311 -> 1080 ms (page faults 2.6M ->
+      0.4M); Shapes C-SWM and hard-attention steps at batch 1024 about 1.5x and 1.3x faster
+      (``benchmarks/allocator_ab.py``).
+    * ``threshold``: the mmap threshold raised to glibc's maximum (32 MiB) and the same trim threshold; blocks
+      above 32 MiB (the [256, 32, 50, 50] activations of the Cubes encoder, the Shapes edge tensors at batch
+      1024) still page-fault. Measured on an AMX host: a Shapes hard-attention step 223 -> 204 ms (bf16).
+    * ``default``: glibc left alone.
+
+    Process-wide and idempotent; returns what was done (for run metadata).
     """
     global _allocator_tuning
     if _allocator_tuning is None:
+        mode = os.environ.get("ACTIONBIND_MALLOC", "") or "heap"
+        if mode not in ALLOCATOR_MODES:
+            raise ActionbindError(f"ACTIONBIND_MALLOC must be one of {', '.join(ALLOCATOR_MODES)}, got {mode!r}")
         _allocator_tuning = "default"
-        if os.environ.get("ACTIONBIND_MALLOC", "") != "default" and sys.platform.startswith("linux"):
+        if mode != "default" and sys.platform.startswith("linux"):
             try:
                 libc = ctypes.CDLL("libc.so.6")
                 ok = libc.mallopt(_M_MMAP_THRESHOLD, 32 << 20) == 1 and libc.mallopt(_M_TRIM_THRESHOLD, 1 << 30) == 1
-                _allocator_tuning = "glibc mmap_threshold=32MiB trim_threshold=1GiB" if ok else "default"
+                if ok and mode == "heap":
+                    ok = libc.mallopt(_M_MMAP_MAX, 0) == 1
+                    _allocator_tuning = "glibc mmap_max=0 trim_threshold=1GiB" if ok else "default"
+                else:
+                    _allocator_tuning = "glibc mmap_threshold=32MiB trim_threshold=1GiB" if ok else "default"
             except (OSError, AttributeError):   # not glibc (musl, ...): nothing to tune
                 pass
     return _allocator_tuning

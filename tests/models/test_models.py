@@ -82,6 +82,38 @@ def test_fast_path_equals_reference_loss_and_gradients(binding, B):
             assert ((g0[n] - g1[n]).abs().max() / scale) < tol * 50, n
 
 
+@pytest.mark.parametrize("encoder", ["medium", "large"])
+def test_channels_last_encoders_equal_reference_with_batchnorm_statistics(encoder):
+    """The medium and large CNNs run channels-last on the CPU (eager kernels): loss, every gradient and the
+    BatchNorm running statistics equal those of the NCHW reference: to 1e-10 in fp64 (the same maths); in
+    fp32 the convolutions sum in another order and three BatchNorm backwards (a mean subtracted from each
+    gradient) amplify that to about 3e-3 of the first conv's weight gradient, hence 1e-2 there."""
+    kw = dict(encoder=encoder, in_channels=6, num_slots=3, embed_dim=4) if encoder == "medium" else dict(encoder=encoder)
+    for dtype, tol in ((torch.float64, 1e-10), (torch.float32, 2e-4)):
+        out = []
+        for mode in ("eager", "reference"):
+            m, cfg = make("hard", dtype, **kw)
+            m.train()
+            set_kernels(m, mode)
+            obs, a, nxt, perm = batch(cfg, B=8, dtype=dtype)
+            loss, _ = contrastive_loss(m, obs, a, nxt, perm)
+            loss.backward()
+            if mode == "eager":
+                assert m.encoder.cnn[0](obs.contiguous(memory_format=torch.channels_last)).is_contiguous(
+                    memory_format=torch.channels_last)
+            bn = {n: b.clone() for n, b in m.named_buffers() if "running" in n}
+            out.append((loss.detach(), {n: p.grad.clone() for n, p in m.named_parameters() if p.grad is not None}, bn))
+        (l0, g0, b0), (l1, g1, b1) = out
+        torch.testing.assert_close(l0, l1, rtol=tol, atol=tol)
+        assert g0.keys() == g1.keys() and len(g0) > 0 and len(b0) == 2 * (3 if encoder == "large" else 1)
+        top = max(g.abs().max() for g in g1.values())    # the conv biases before BatchNorm have zero gradient:
+        for n in g0:                                     # their fp32 values are rounding noise of this size
+            scale = g1[n].abs().max().clamp_min(1e-3)
+            assert (g0[n] - g1[n]).abs().max() < tol * 50 * scale + tol * top, n
+        for n in b0:
+            torch.testing.assert_close(b0[n], b1[n], rtol=tol, atol=tol)
+
+
 def test_hard_expectation_equals_explicit_loop_over_slot_choices():
     m, cfg = make("hard", torch.float64)
     obs, a, nxt, _ = batch(cfg, dtype=torch.float64)
@@ -162,12 +194,12 @@ def test_bf16_autocast_keeps_embeddings_and_loss_fp32():
     assert abs(loss.item() - ref.item()) < 0.05 * abs(ref.item())
 
 
-@pytest.mark.parametrize("encoder", ["small", "large"])
+@pytest.mark.parametrize("encoder", ["small", "medium", "large"])
 def test_uint8_frames_encode_like_float_frames(encoder):
     """The training loop hands the encoder uint8 frames; they must give the slots of frames / 255."""
-    m, cfg = make("hard", encoder=encoder)
+    m, cfg = make("hard", encoder=encoder, in_channels=6 if encoder == "medium" else 3)
     g = torch.Generator().manual_seed(3)
-    frames = torch.randint(0, 256, (6, 3, 50, 50), generator=g, dtype=torch.uint8)
+    frames = torch.randint(0, 256, (6, cfg.in_channels, 50, 50), generator=g, dtype=torch.uint8)
     for mode in ("eager", "reference"):
         set_kernels(m, mode)
         want = m.encode(frames.float() / 255)

@@ -59,17 +59,27 @@ class Encoder(nn.Module):
 
         self.patchify = kind == "small"  # stride == kernel: the first conv is a matmul over disjoint patches
         self.kernels = "eager"
-        """``reference``: the plain Conv2d stack; ``compiled``: large CPU training batches gather patches with
-        :func:`.kernels.edge.patches` and run the object MLP through :func:`.kernels.mlp.mlp_tail`."""
+        """``reference``: the plain Conv2d stack on NCHW frames; ``eager``: the small encoder's first conv as a
+        patch matmul, the medium and large CNNs channels-last on the CPU; ``compiled``: also, large CPU
+        training batches gather patches with :func:`.kernels.edge.patches` and run the object MLP through
+        :func:`.kernels.mlp.mlp_tail`."""
 
     def extract(self, obs: torch.Tensor) -> torch.Tensor:
         """Slot maps [B, K, h, w] of float obs in [0, 1] or uint8 obs in [0, 255]. The small encoder's first conv
         runs as a patch matmul (same maths as the Conv2d, but its backward is a plain matmul rather than a slow
-        strided-conv kernel); uint8 patches are gathered as bytes and the 1/255 goes into the weight."""
+        strided-conv kernel); uint8 patches are gathered as bytes and the 1/255 goes into the weight. On the
+        CPU the medium and large CNNs run channels-last (NHWC), the layout oneDNN's convolutions are fastest
+        in: the frames are converted once, every Conv, BatchNorm and activation keeps the layout, and the
+        maps are made contiguous again when the object MLP flattens them (Cubes encoder, forward and backward
+        at batch 256, fp32, 2 cores: 1.3-1.6x)."""
         if self.kernels == "reference" or not self.patchify:
+            nhwc = self.kernels != "reference" and obs.device.type == "cpu"
+            layout = torch.channels_last if nhwc else torch.contiguous_format
             if obs.dtype == torch.uint8:
-                obs = obs.float().div_(255.0)
-            return self.cnn(obs)
+                obs = obs.to(torch.float32, memory_format=layout).div_(255.0)   # [B, C, H, W], one copy
+            elif nhwc:
+                obs = obs.contiguous(memory_format=layout)
+            return self.cnn(obs)                                # [B, K, h, w]
         conv = self.cnn[0]
         B, C, H, W = obs.shape
         k = conv.kernel_size[0]

@@ -1,0 +1,83 @@
+"""Training-step time under each CPU allocator mode (``ACTIONBIND_MALLOC``: heap, threshold, default).
+
+The allocator is process-wide, so every measurement is its own process; the modes run in alternation, round
+after round, so that all of them see the same drift of the host's speed. Each process builds one model with the
+kernels training would use, takes 2 warm-up steps and reports the median of ``--steps`` timed steps and the
+process's minor page faults per step. Run from the repository root:
+
+    python benchmarks/allocator_ab.py [--rounds 2] [--steps 5] [--configs small:copy:1024 small:hard:1024 ...]
+
+A config is ``encoder:binding:batch`` (encoders small, medium, large, fwm). A measurement script, not a test:
+the numbers depend on the machine and on what else runs on it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+
+MODES = ("threshold", "heap")
+CONFIGS = ("small:copy:1024", "small:hard:1024", "large:hard:256", "medium:copy:1024", "fwm:soft:256")
+
+
+def measure(config: str, steps: int) -> dict:
+    """One process's measurement (the allocator mode comes from the environment)."""
+    import resource
+    import time
+
+    from actionbind.bench import model_config, train_step_closure
+    from actionbind.models import build_model
+    from actionbind.precision import tune_cpu_allocator
+
+    allocator = tune_cpu_allocator()
+    enc, binding, batch = config.split(":")
+    cfg = model_config(enc, binding)
+    kernels = "compiled" if build_model(cfg).kernels_engage(int(batch)) else "eager"
+    step, _ = train_step_closure(cfg, int(batch), "fp32", kernels)
+    step(), step()
+    faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    times = []
+    for _ in range(steps):
+        t = time.perf_counter()
+        step()
+        times.append(time.perf_counter() - t)
+    faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0) / steps
+    return {"config": config, "allocator": allocator, "kernels": kernels,
+            "ms": 1000 * statistics.median(times), "page_faults_per_step": faults}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--configs", nargs="+", default=list(CONFIGS))
+    ap.add_argument("--modes", nargs="+", default=list(MODES))
+    ap.add_argument("--child", default="", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        print(json.dumps(measure(args.child, args.steps)))
+        return
+    results: dict[tuple[str, str], list[dict]] = {}
+    for r in range(args.rounds):
+        for config in args.configs:
+            for mode in args.modes:
+                out = subprocess.run([sys.executable, __file__, "--child", config, "--steps", str(args.steps)],
+                                     env={**os.environ, "ACTIONBIND_MALLOC": mode}, capture_output=True, text=True,
+                                     check=True).stdout
+                row = json.loads(out.strip().splitlines()[-1])
+                results.setdefault((config, mode), []).append(row)
+                print(f"round {r}: {config:18s} {mode:9s} {row['ms']:8.0f} ms/step "
+                      f"{row['page_faults_per_step']:9.0f} page faults/step", flush=True)
+    print("median over rounds (ms/step), and the speed-up of each mode over the first:")
+    for config in args.configs:
+        ms = {m: statistics.median(x["ms"] for x in results[(config, m)]) for m in args.modes}
+        base = ms[args.modes[0]]
+        print(f"  {config:18s} " + "  ".join(f"{m} {v:7.0f} ({base / v:.2f}x)" for m, v in ms.items()))
+
+
+if __name__ == "__main__":
+    main()
