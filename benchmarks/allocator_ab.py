@@ -29,6 +29,8 @@ def measure(config: str, steps: int) -> dict:
     import resource
     import time
 
+    import torch
+
     from actionbind.bench import model_config, train_step_closure
     from actionbind.models import build_model
     from actionbind.precision import tune_cpu_allocator
@@ -38,6 +40,7 @@ def measure(config: str, steps: int) -> dict:
     cfg = model_config(enc, binding)
     kernels = "compiled" if build_model(cfg).kernels_engage(int(batch)) else "eager"
     step, _ = train_step_closure(cfg, int(batch), "fp32", kernels)
+    torch._dynamo.reset()     # kernels compiled under the FLOP counter stay slow after it: rebuild them (cached)
     step(), step()
     faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     times = []

@@ -45,7 +45,7 @@ run)
     {
         python3 -c "import torch; print('torch', torch.__version__, 'cuda', torch.cuda.is_available(),
               torch.cuda.get_device_name(0) if torch.cuda.is_available() else '')"
-        ab bench --device "$device" --encoders small large fwm --cubes-frames 0 "${sizes[@]}" \
+        ab bench --device "$device" --encoders small medium large fwm --cubes-frames 0 "${sizes[@]}" \
             --out "$out/bench-$device.json"
         ab collect shapes-train --episodes "$episodes" --workers 8 --out data/gpu-check-train.h5
         ab collect shapes-eval --episodes "$eval_episodes" --out data/gpu-check-eval.h5

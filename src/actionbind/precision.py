@@ -82,9 +82,9 @@ def tune_cpu_allocator() -> str:
 
     * ``heap`` (default): no ``mmap`` for any size (``M_MMAP_MAX`` 0) and a 1 GiB trim threshold, so freed
       blocks of every size are reused. Measured on a 2-core AVX-512 host without AMX, fp32, processes
-      alternated: the Cubes encoder's forward and backward at batch 256, 2311 -> 1080 ms (page faults 2.6M ->
-      0.4M); Shapes C-SWM and hard-attention steps at batch 1024 about 1.5x and 1.3x faster
-      (``benchmarks/allocator_ab.py``).
+      alternated (``benchmarks/allocator_ab.py``): a Cubes hard-attention step at batch 256 5193 -> 3013 ms
+      (0.72 million page faults a step -> 0), Shapes C-SWM at batch 1024 984 -> 806 ms, Shapes hard
+      attention 1195 -> 1165 ms.
     * ``threshold``: the mmap threshold raised to glibc's maximum (32 MiB) and the same trim threshold; blocks
       above 32 MiB (the [256, 32, 50, 50] activations of the Cubes encoder, the Shapes edge tensors at batch
       1024) still page-fault. Measured on an AMX host: a Shapes hard-attention step 223 -> 204 ms (bf16).
