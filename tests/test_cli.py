@@ -117,3 +117,10 @@ def test_pickplace_collect_cli(tmp_path):
     from actionbind.data.pickplace.collect import load_pickplace
     data = load_pickplace(tmp_path / "data/d.h5")
     assert data.num_episodes == 1 and data["success"].all() and data.num_transitions == 6
+
+
+def test_python_dash_m_runs_the_cli():
+    from actionbind import __version__
+
+    p = subprocess.run([sys.executable, "-m", "actionbind", "--version"], capture_output=True, text=True, check=True)
+    assert p.stdout.strip() == f"actionbind {__version__}"
