@@ -25,7 +25,7 @@ def test_train_resume_eval_soft(pp_dir):
     run("train", "--resume", "runs/soft", cwd=d)                       # finished: resumes to a no-op
     p = run("eval", "runs/soft", "--data", "data/demos.h5", "--copies", "2", "--eps-cm", "2", "3",
             "--attention-demos", "2", "--device", "cpu", cwd=d)
-    assert "three-towers" in p.stdout and "zero-shot (pooled)" in p.stdout and "paper (Fig. 1" in p.stdout
+    assert "three-towers" in p.stdout and "zero-shot (pooled)" in p.stdout and "paper (Fig. 1" in p.stdout and " closer " in p.stdout
     res = json.loads((d / "runs/soft/eval.json").read_text())
     task = res["tasks"]["three-towers"]
     pos = task["position"]
@@ -33,6 +33,10 @@ def test_train_resume_eval_soft(pp_dir):
     assert pos["rmse_euclidean"] >= pos["rmse"]
     rk = task["ranking"]["3cm"]
     assert rk["simulated"] and rk["demos"] + rk["dropped"] == 2 and 0 <= rk["hits@1"] <= 1
+    diag = rk["diagnostics"]
+    assert sum(diag["rank_counts"]) == diag["rows"] == rk["demos"] and diag["candidates"] == 3
+    assert diag["rank_counts"][0] / rk["demos"] == pytest.approx(rk["hits@1"]) and 0 <= diag["negatives_closer"] <= 1
+    assert res["zero_shot"]["ranking"]["3cm"]["diagnostics"]["rank_counts"] == diag["rank_counts"]   # one zero-shot task
     att = json.loads((d / "runs/soft/attention-three-towers.json").read_text())
     assert att["demos"] == 2 and 0 <= att["encoded_pick_weight_on_cube"] <= 1
     z = np.load(d / "runs/soft/attention-three-towers.npz")

@@ -37,6 +37,30 @@ def test_candidate_ranks_reference():
     assert hits_at(r, 1) == pytest.approx(2 / 3) and mrr(r) == pytest.approx((0.5 + 1 + 1) / 3)
 
 
+def test_rank_diagnostics_reference():
+    """Against counts by hand, ties included: where the positive (column 0) stands among its candidates."""
+    from actionbind.metrics.ranking import candidate_distances, rank_diagnostics
+
+    target = np.zeros((4, 1))
+    cands = np.array([[[2], [1], [0.5]],          # farthest of all: rank 2, last
+                      [[1], [1], [3]],            # a tie with the positive: rank 0, a tied row
+                      [[0], [1], [2]],            # best: rank 0
+                      [[1.5], [1], [2]]], float)  # one closer: rank 1
+    d = candidate_distances(target, cands)
+    np.testing.assert_allclose(d, cands[..., 0] ** 2)
+    out = rank_diagnostics(d)
+    assert out["rank_counts"] == [2, 1, 1] and out["candidates"] == 3 and out["rows"] == 4
+    assert out["last"] == pytest.approx(1 / 4) and out["tied_rows"] == pytest.approx(1 / 4)
+    assert out["negatives_closer"] == pytest.approx((2 / 2 + 0 + 0 + 1 / 2) / 4)
+    assert out["chance_hits@1"] == pytest.approx(1 / 3)
+    assert out["positive_distance_mean"] == pytest.approx((4 + 1 + 0 + 2.25) / 4)
+    assert out["negative_distance_mean"] == pytest.approx((1 + 0.25 + 1 + 9 + 1 + 4 + 1 + 4) / 8)
+    # a positive drawn like its negatives stands in the middle on average
+    rng = np.random.default_rng(0)
+    assert rank_diagnostics(rng.random((4000, 11)))["negatives_closer"] == pytest.approx(0.5, abs=0.02)
+    assert rank_diagnostics(np.zeros((0, 11))) == {"rows": 0}
+
+
 def test_perturbation_within_eps_and_workspace():
     rng = np.random.default_rng(0)
     acts = np.array([[0.5, 0.0], [0.36, -0.149], [0.64, 0.1]])

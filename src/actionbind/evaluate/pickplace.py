@@ -12,7 +12,9 @@ Follows FWM §IV-A (``docs/protocol.md``, pick and place):
   10 copies per demo; a copy whose replay in the simulator still reaches the goal is resampled (up to
   ``max_tries``; the demo is dropped at the cap). The copies do not depend on the model and are cached beside
   the demo file (:func:`actionbind.data.pickplace.negatives.demo_negatives`). The 11 sequences are rolled out from E(s_0) and ranked by
-  their squared distance to E(s_T) (:func:`actionbind.metrics.ranking.candidate_ranks`).
+  their squared distance to E(s_T) (:func:`actionbind.metrics.ranking.candidate_ranks`); where the true
+  sequence stands among its copies (rank counts, the fraction ranked last, the mean fraction of copies
+  closer than it, ties) is reported beside Hits@1 (:func:`actionbind.metrics.ranking.rank_diagnostics`).
 * **Attention** (soft runs): alpha per object at every demo step, from the encoded state E(s_t) and from
   the rollout's predicted state; saved to ``attention-<task>.npz``/``.json``, a few demos plotted to PNG.
 """
@@ -36,7 +38,7 @@ from actionbind.data.pickplace.store import PickPlaceData, load_pickplace
 from actionbind.envs.pickplace.tasks import ZERO_SHOT_TASKS
 from actionbind.errors import ActionbindError
 from actionbind.metrics.probe import position_summary, probe_positions, train_probe
-from actionbind.metrics.ranking import candidate_ranks, ranking_metrics
+from actionbind.metrics.ranking import candidate_distances, rank_diagnostics, ranking_metrics, ranks_from_distances
 from actionbind.precision import resolve_device
 from actionbind import interrupt, runs
 
@@ -182,7 +184,7 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
             for eps in eps_cm:
                 neg = demo_negatives(d, task, demos, eps, copies, max_tries, seed, simulate, goal_check_factory,
                                      negatives_cache, workers)
-                ranks = []
+                dists = []
                 for e, demo in enumerate(tqdm(demos, desc=f"{task}: ranking at {eps:g} cm", unit=" demos",
                                               leave=False, disable=not progress)):
                     if not neg["ok"][e]:
@@ -192,13 +194,15 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
                     acts = model_actions(seqs, np.broadcast_to(demo["action_type"], seqs.shape[:2]), bit)
                     s = demo["states"]
                     zs, _ = rollout(model, z_all[s[:1]].expand(len(seqs), -1, -1), acts, dev)  # [M, T+1, K, Dz]
-                    ranks.append(int(candidate_ranks(z_all[s[-1:]], zs[None, :, -1])[0]))
-                r = np.asarray(ranks, np.int64)
-                pooled["ranks"].setdefault(eps, []).append((task, r))
+                    dists.append(candidate_distances(z_all[s[-1:]], zs[None, :, -1])[0])      # [M]
+                dist = np.stack(dists) if dists else np.zeros((0, copies + 1))
+                r = ranks_from_distances(dist)
+                pooled["ranks"].setdefault(eps, []).append((task, dist))
                 res["ranking"][f"{eps:g}cm"] = {**(ranking_metrics(r, (1,)) if len(r) else {}), "demos": len(r),
                                                 "dropped": int((~neg["ok"]).sum()),
                                                 "resampled": int(neg["resampled"].sum()),
-                                                "simulated": bool(neg["simulated"]), "cache": neg["cache"]}
+                                                "simulated": bool(neg["simulated"]), "cache": neg["cache"],
+                                                "diagnostics": rank_diagnostics(dist)}
 
         # -- attention read-out -----------------------------------------------------------------------
         if alpha_enc and save:
@@ -212,10 +216,11 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
         results["zero_shot"] = {"tasks": [t for t, _ in pooled["pos"] if t in ZERO_SHOT_TASKS],
                                 "position": position_summary(flat["pred"], flat["true"], flat["held"], flat["step"],
                                                              flat["enc"])}
-        rk = {f"{eps:g}cm": np.concatenate([r for t, r in lst if t in ZERO_SHOT_TASKS])
+        dk = {f"{eps:g}cm": np.concatenate([d for t, d in lst if t in ZERO_SHOT_TASKS])
               for eps, lst in pooled["ranks"].items()}
-        results["zero_shot"]["ranking"] = {k: {**(ranking_metrics(r, (1,)) if len(r) else {}), "demos": len(r)}
-                                           for k, r in rk.items()}
+        results["zero_shot"]["ranking"] = {
+            k: {**(ranking_metrics(ranks_from_distances(d), (1,)) if len(d) else {}), "demos": len(d),
+                "diagnostics": rank_diagnostics(d)} for k, d in dk.items()}
     results["seconds"] = time.perf_counter() - t0
     if save:
         runs.atomic_write_text(run_dir / "eval.json", json.dumps(results, indent=2))

@@ -103,6 +103,23 @@ def duplicate_pairs(ids: np.ndarray) -> int:
     return int((counts * (counts - 1) // 2).sum())
 
 
+def candidate_distances(target: np.ndarray | torch.Tensor, candidates: np.ndarray | torch.Tensor) -> np.ndarray:
+    """Squared L2 distances [N, M] of each row's candidates ``candidates`` [N, M, ...] to its ``target``
+    [N, ...], over all trailing values, in float32."""
+    tgt = torch.as_tensor(np.asarray(target), dtype=torch.float32).flatten(1)         # [N, C]
+    cand = torch.as_tensor(np.asarray(candidates), dtype=torch.float32).flatten(2)    # [N, M, C]
+    if cand.shape[0] != tgt.shape[0] or cand.shape[2] != tgt.shape[1]:
+        raise ValueError(f"target {tuple(tgt.shape)} does not fit candidates {tuple(cand.shape)}")
+    return (cand - tgt[:, None]).pow(2).sum(-1).numpy()                               # [N, M]
+
+
+def ranks_from_distances(d: np.ndarray, ties: Literal["optimistic", "pessimistic"] = "optimistic") -> np.ndarray:
+    """0-based rank of column 0 (the positive) in each row of distances [N, M]. Returns int64 [N]."""
+    d = np.asarray(d)
+    closer = d[:, 1:] < d[:, :1] if ties == "optimistic" else d[:, 1:] <= d[:, :1]
+    return closer.sum(1).astype(np.int64)
+
+
 def candidate_ranks(target: np.ndarray | torch.Tensor, candidates: np.ndarray | torch.Tensor,
                     ties: Literal["optimistic", "pessimistic"] = "optimistic") -> np.ndarray:
     """0-based rank of candidate 0 (the positive) among each row's own candidates. Returns int64 [N].
@@ -110,10 +127,25 @@ def candidate_ranks(target: np.ndarray | torch.Tensor, candidates: np.ndarray | 
     ``target`` [N, ...] and ``candidates`` [N, M, ...] (M = 1 + negatives); distances are squared L2 over all
     trailing values. Optimistic ties count for the positive (the action-sequence ranking of FWM §IV-A).
     """
-    tgt = torch.as_tensor(np.asarray(target), dtype=torch.float32).flatten(1)         # [N, C]
-    cand = torch.as_tensor(np.asarray(candidates), dtype=torch.float32).flatten(2)    # [N, M, C]
-    if cand.shape[0] != tgt.shape[0] or cand.shape[2] != tgt.shape[1]:
-        raise ValueError(f"target {tuple(tgt.shape)} does not fit candidates {tuple(cand.shape)}")
-    d = (cand - tgt[:, None]).pow(2).sum(-1)                                          # [N, M]
-    closer = d[:, 1:] < d[:, :1] if ties == "optimistic" else d[:, 1:] <= d[:, :1]
-    return closer.sum(1).numpy().astype(np.int64)
+    return ranks_from_distances(candidate_distances(target, candidates), ties)
+
+
+def rank_diagnostics(d: np.ndarray) -> dict:
+    """Where the positive stands among its candidates, from distances [N, M] (column 0 the positive).
+
+    ``rank_counts``: how many rows put the positive at each 0-based rank (optimistic ties); ``last``: the
+    fraction of rows where every negative is strictly closer; ``negatives_closer``: the mean fraction of a
+    row's negatives strictly closer than the positive (0.5 when the positive is like a random candidate; above
+    it, the positive is systematically farther: a Hits@1 below the chance 1 / M); ``tied_rows``: the fraction
+    of rows with a negative at exactly the positive's distance; and the mean positive and negative distances.
+    """
+    d = np.asarray(d, np.float64)
+    N, M = d.shape
+    if N == 0 or M < 2:
+        return {"rows": int(N)}
+    ranks = ranks_from_distances(d)
+    return {"rows": int(N), "candidates": int(M), "chance_hits@1": 1.0 / M,
+            "rank_counts": np.bincount(ranks, minlength=M).tolist(), "last": float(np.mean(ranks == M - 1)),
+            "negatives_closer": float(np.mean(ranks / (M - 1))),
+            "tied_rows": float(np.mean((d[:, 1:] == d[:, :1]).any(1))),
+            "positive_distance_mean": float(d[:, 0].mean()), "negative_distance_mean": float(d[:, 1:].mean())}

@@ -36,16 +36,25 @@ def format_table(rows: dict[str, dict], horizons: Sequence[int] = (1, 5, 10)) ->
     return "\n".join([fmt(lines[0]), "  ".join("-" * w for w in widths)] + [fmt(r) for r in lines[1:]])
 
 
+def closer(ranking: dict) -> str:
+    """`` closer N%``: the mean share of copies nearer than the true sequence (50% when it is like a random
+    candidate; :func:`actionbind.metrics.ranking.rank_diagnostics`), or nothing for older results."""
+    d = ranking.get("diagnostics") or {}
+    return f" closer {100 * d['negatives_closer']:.0f}%" if "negatives_closer" in d else ""
+
+
 def format_fwm(name: str, result: dict, preset: str = "") -> str:
-    """Per task: position RMSE (cm; headline, encoded states) and Hits@1 / MRR (%) per eps; the paper's Fig. 1."""
-    lines = [f"{name}  (RMSE cm: rollout t = 0..T / encoded states; ranking: Hits@1, MRR in %)",
+    """Per task: position RMSE (cm; headline, encoded states) and Hits@1 / MRR (%) per eps, with the share of
+    perturbed copies nearer than the true sequence; the paper's Fig. 1."""
+    lines = [f"{name}  (RMSE cm: rollout t = 0..T / encoded states; ranking: Hits@1, MRR, copies closer than the "
+             "true sequence, in %)",
              f"  {'task':26s} {'RMSE':>8s} {'encoded':>8s}  ranking"]
     rows = dict(result["tasks"])
     if "zero_shot" in result:
         rows["zero-shot (pooled)"] = result["zero_shot"]
     for task, r in rows.items():
         p = r["position"]
-        rk = "  ".join(f"{k}: H@1 {100 * v['hits@1']:.1f} MRR {100 * v['mrr']:.1f}"
+        rk = "  ".join(f"{k}: H@1 {100 * v['hits@1']:.1f} MRR {100 * v['mrr']:.1f}" + closer(v)
                        for k, v in r.get("ranking", {}).items() if "hits@1" in v)
         lines.append(f"  {task:26s} {p['rmse']:8.2f} {p['rmse_encoded']:8.2f}  {rk}")
     chk = result.get("one_step_train") or {}
