@@ -102,11 +102,10 @@ def tune_cpu_allocator() -> str:
             try:
                 libc = ctypes.CDLL("libc.so.6")
                 ok = libc.mallopt(_M_MMAP_THRESHOLD, 32 << 20) == 1 and libc.mallopt(_M_TRIM_THRESHOLD, 1 << 30) == 1
-                if ok and mode == "heap":
-                    ok = libc.mallopt(_M_MMAP_MAX, 0) == 1
-                    _allocator_tuning = "glibc mmap_max=0 trim_threshold=1GiB" if ok else "default"
-                else:
-                    _allocator_tuning = "glibc mmap_threshold=32MiB trim_threshold=1GiB" if ok else "default"
+                if ok:
+                    _allocator_tuning = "glibc mmap_threshold=32MiB trim_threshold=1GiB"
+                    if mode == "heap" and libc.mallopt(_M_MMAP_MAX, 0) == 1:
+                        _allocator_tuning = "glibc mmap_max=0 trim_threshold=1GiB"
             except (OSError, AttributeError):   # not glibc (musl, ...): nothing to tune
                 pass
     return _allocator_tuning
