@@ -146,7 +146,7 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
     if save:
         runs.save_weights(probe.state_dict(), run_dir / "probe.safetensors")
 
-    pooled: dict[str, list] = {"pos": [], "ranks": {}}
+    pooled: dict[str, list] = {"pos": [], "dists": {}}   # dists: eps -> [(task, candidate distances [n, M])]
     for path in data:
         d = load_pickplace(path)
         task = str(d.attrs.get("task", Path(path).stem))
@@ -197,7 +197,7 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
                     dists.append(candidate_distances(z_all[s[-1:]], zs[None, :, -1])[0])      # [M]
                 dist = np.stack(dists) if dists else np.zeros((0, copies + 1))
                 r = ranks_from_distances(dist)
-                pooled["ranks"].setdefault(eps, []).append((task, dist))
+                pooled["dists"].setdefault(eps, []).append((task, dist))
                 res["ranking"][f"{eps:g}cm"] = {**(ranking_metrics(r, (1,)) if len(r) else {}), "demos": len(r),
                                                 "dropped": int((~neg["ok"]).sum()),
                                                 "resampled": int(neg["resampled"].sum()),
@@ -217,7 +217,7 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
                                 "position": position_summary(flat["pred"], flat["true"], flat["held"], flat["step"],
                                                              flat["enc"])}
         dk = {f"{eps:g}cm": np.concatenate([d for t, d in lst if t in ZERO_SHOT_TASKS])
-              for eps, lst in pooled["ranks"].items()}
+              for eps, lst in pooled["dists"].items()}
         results["zero_shot"]["ranking"] = {
             k: {**(ranking_metrics(ranks_from_distances(d), (1,)) if len(d) else {}), "demos": len(d),
                 "diagnostics": rank_diagnostics(d)} for k, d in dk.items()}
