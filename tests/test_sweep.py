@@ -157,3 +157,17 @@ def test_ray_backend_runs_and_skips(work, monkeypatch):
         assert events.count("start") == 2       # the rerun started nothing
     finally:
         ray.shutdown()
+
+
+def test_ray_backend_names_an_unreachable_cluster(work, monkeypatch):
+    ray = pytest.importorskip("ray")
+    monkeypatch.chdir(work)
+
+    def refuse(**kwargs):
+        raise ray.exceptions.AuthenticationError("Token authentication is enabled but no token was found.\nmore")
+
+    monkeypatch.setattr(ray, "init", refuse)
+    cfg = sweep.SweepConfig(seeds="0", backend="ray", address="10.0.0.9:6379", results="res", out="sw")
+    with pytest.raises(ActionbindError, match=r"^cannot join the Ray cluster at 10.0.0.9:6379: Token auth.*found\.$"):
+        sweep.run_sweep(["shapes-cswm"], cfg, TINY + data_args())
+    assert not (work / "res").exists()

@@ -309,7 +309,11 @@ def _run_ray(todo: list[dict[str, Any]], cfg: SweepConfig, sweep_dir: Path, dead
     except ImportError:
         raise ActionbindError("the ray backend needs Ray: pip install -e \".[ray]\"") from None
     if not ray.is_initialized():
-        ray.init(address=cfg.address or None, log_to_driver=False)
+        try:
+            ray.init(address=cfg.address or None, log_to_driver=False)
+        except ConnectionError as e:  # no cluster at the address, or its token authentication refused us
+            where = f"the Ray cluster at {cfg.address}" if cfg.address else "a local Ray instance"
+            raise ActionbindError(f"cannot join {where}: {str(e).strip().splitlines()[0]}") from None
     task = ray.remote(num_cpus=cfg.cpus_per_job, num_gpus=cfg.gpus_per_job, max_retries=0)(run_job)
     futures = {}
     for job in todo:
