@@ -1,0 +1,158 @@
+"""Where the Cubes (large) and Atari (medium) training steps' time goes, against this machine's bounds.
+
+For one encoder at its training batch, the script times on the CPU, in fp32 and channels-last (the fast
+path's layout):
+- each convolution alone, forward and backward (input and weight gradients; the first layer, which reads the
+  frames, needs no input gradient), with its FLOPs and the fraction of the fp32 matmul peak it reaches;
+- each BatchNorm + activation pair alone, forward and backward, with the bytes an unfused eager pass moves
+  (13 activation-sized reads and writes) and the fewest a fused pass could move (8);
+- the whole CNN forward and backward, and the whole training step (``bench.train_step_closure``);
+and measures the matmul peak and the copy bandwidth. The lower bound printed at the end is: every convolution
+at the matmul peak plus the fused BatchNorm + activation traffic at the copy bandwidth, times the two encoder
+passes of a step (o_t and o_t+1 are encoded separately), against the measured CNN time and step time.
+Run from the repository root:
+
+    python benchmarks/conv_bound.py [--encoder large|medium] [--batch N] [--reps 3]
+
+A measurement script, not a test: the numbers depend on the machine and on what else runs on it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+from torch import nn
+
+from actionbind.bench import matmul_peak, model_config, train_step_closure
+from actionbind.models.encoders import object_extractor
+from actionbind.precision import tune_cpu_allocator
+
+# reads + writes of activation-sized tensors by BatchNorm + activation, forward and backward
+EAGER_PASSES = 13   # BN: stats 1, normalise 2; act: 2; act backward: 3; BN backward: reduce 2, input grad 3
+FUSED_PASSES = 8    # forward: stats 1, normalise + act 2; backward: reduce 2 (grad, x), input grad 3
+
+
+def timed(fn, reps: int) -> float:
+    """Median seconds of ``reps`` calls after one warm-up call."""
+    fn()
+    times = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def copy_bandwidth(mb: int = 256, reps: int = 5) -> float:
+    """Bytes per second read plus written by a large tensor copy."""
+    src = torch.empty(mb * 2 ** 20 // 4).uniform_()
+    dst = torch.empty_like(src)
+    return 2 * src.numel() * 4 / timed(lambda: dst.copy_(src), reps)
+
+
+def conv_rows(cnn: nn.Sequential, x: torch.Tensor, reps: int) -> tuple[list[dict], list[dict]]:
+    """Per-conv and per-(BatchNorm, activation) timings along the CNN, on its own activations."""
+    convs, pairs = [], []
+    layers = list(cnn)
+    i = 0
+    while i < len(layers):
+        layer = layers[i]
+        if isinstance(layer, nn.Conv2d):
+            first = i == 0
+            inp = x.detach().requires_grad_(not first)
+            out = layer(inp)
+            g = torch.randn_like(out).contiguous(memory_format=torch.channels_last)
+            B, Co, H, W = out.shape
+            Ci, k = layer.in_channels, layer.kernel_size[0] * layer.kernel_size[1]
+            fwd_flop = 2 * B * Co * H * W * Ci * k
+            bwd_flop = fwd_flop * (1 if first else 2)
+
+            def fwd(layer=layer, inp=inp):
+                with torch.no_grad():
+                    layer(inp)
+
+            def bwd(layer=layer, inp=inp, g=g):
+                layer.zero_grad(set_to_none=True)
+                inp.grad = None
+                layer(inp).backward(g)
+            convs.append({"layer": i, "shape": f"{Ci}->{Co} {layer.kernel_size[0]}x{layer.kernel_size[1]}"
+                          f"/{layer.stride[0]} at {H}x{W}", "fwd_s": timed(fwd, reps), "fwd_flop": fwd_flop,
+                          "fwd_bwd_s": timed(bwd, reps), "bwd_flop": bwd_flop})
+            x = out.detach()
+            i += 1
+        elif isinstance(layer, nn.BatchNorm2d) and i + 1 < len(layers):
+            pair = nn.Sequential(layer, layers[i + 1])
+            inp = x.detach().requires_grad_()
+            out = pair(inp)
+            g = torch.randn_like(out).contiguous(memory_format=torch.channels_last)
+
+            def fwd(pair=pair, inp=inp):
+                with torch.no_grad():
+                    pair(inp)
+
+            def bwd(pair=pair, inp=inp, g=g):
+                pair.zero_grad(set_to_none=True)
+                inp.grad = None
+                pair(inp).backward(g)
+            pairs.append({"layer": i, "bytes": out.numel() * out.element_size(), "fwd_s": timed(fwd, reps),
+                          "fwd_bwd_s": timed(bwd, reps)})
+            x = out.detach()
+            i += 2
+        else:
+            x = layer(x).detach()
+            i += 1
+    return convs, pairs
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--encoder", choices=("large", "medium"), default="large")
+    ap.add_argument("--batch", type=int, default=0, help="0: the training batch (large 256, medium 1024)")
+    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--no-step", action="store_true", help="skip timing the whole training step")
+    args = ap.parse_args()
+    tune_cpu_allocator()
+    B = args.batch or (256 if args.encoder == "large" else 1024)
+    cfg = model_config(args.encoder, "hard" if args.encoder == "large" else "copy", slots=5 if args.encoder == "large" else 3)
+    torch.manual_seed(0)
+    cnn = object_extractor(args.encoder, cfg.in_channels, cfg.num_slots).to(memory_format=torch.channels_last)
+    frames = torch.rand(B, cfg.in_channels, 50, 50).contiguous(memory_format=torch.channels_last)
+
+    peak = matmul_peak(torch.float32)
+    bw = copy_bandwidth()
+    print(f"{args.encoder} encoder, batch {B}, fp32 channels-last, {torch.get_num_threads()} threads; "
+          f"matmul peak {peak / 1e9:.0f} GFLOP/s, copy bandwidth {bw / 1e9:.1f} GB/s (read + write)")
+    convs, pairs = conv_rows(cnn, frames, args.reps)
+    for c in convs:
+        bwd_s = c["fwd_bwd_s"] - c["fwd_s"]
+        print(f"  conv {c['shape']:<24} fwd {1e3 * c['fwd_s']:7.1f} ms ({c['fwd_flop'] / c['fwd_s'] / peak:4.0%} "
+              f"of peak)  bwd {1e3 * bwd_s:7.1f} ms ({c['bwd_flop'] / bwd_s / peak:4.0%})")
+    for p in pairs:
+        A = p["bytes"]
+        print(f"  BN + act after layer {p['layer'] - 1}: fwd+bwd {1e3 * p['fwd_bwd_s']:6.1f} ms; "
+              f"{EAGER_PASSES} passes of {A / 1e6:.0f} MB at the copy bandwidth: {1e3 * EAGER_PASSES * A / bw:5.1f} ms,"
+              f" fused ({FUSED_PASSES}): {1e3 * FUSED_PASSES * A / bw:5.1f} ms")
+
+    def cnn_pass():
+        cnn.zero_grad(set_to_none=True)
+        out = cnn(frames)
+        out.backward(torch.ones_like(out))
+    cnn_s = timed(cnn_pass, args.reps)
+    conv_flop = sum(c["fwd_flop"] + c["bwd_flop"] for c in convs)
+    bound_s = conv_flop / peak + FUSED_PASSES * sum(p["bytes"] for p in pairs) / bw
+    print(f"CNN forward + backward: {1e3 * cnn_s:.0f} ms measured; bound {1e3 * bound_s:.0f} ms "
+          f"({conv_flop / 1e9:.1f} conv GFLOP at the peak + fused BN/activation traffic at the bandwidth); "
+          f"{cnn_s / bound_s:.1f}x the bound")
+    if not args.no_step:
+        step, flop = train_step_closure(cfg, B, "fp32", "eager")
+        step_s = timed(step, args.reps)
+        print(f"training step ({cfg.binding}, K = {cfg.num_slots}): {1e3 * step_s:.0f} ms, {flop / 1e9:.0f} GFLOP "
+              f"({flop / step_s / peak:.0%} of peak); two CNN passes {1e3 * 2 * cnn_s:.0f} ms "
+              f"({2 * cnn_s / step_s:.0%} of it), their bound {1e3 * 2 * bound_s:.0f} ms")
+
+
+if __name__ == "__main__":
+    main()
