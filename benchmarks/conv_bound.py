@@ -53,6 +53,22 @@ def copy_bandwidth(mb: int = 256, reps: int = 5) -> float:
     return 2 * src.numel() * 4 / timed(lambda: dst.copy_(src), reps)
 
 
+def fwd_bwd_times(module: nn.Module, inp: torch.Tensor, reps: int) -> tuple[float, float]:
+    """Median seconds of ``module``'s forward alone and of its forward + backward (a random output gradient,
+    channels-last like the activations)."""
+    g = torch.randn_like(module(inp)).contiguous(memory_format=torch.channels_last)
+
+    def fwd():
+        with torch.no_grad():
+            module(inp)
+
+    def fwd_bwd():
+        module.zero_grad(set_to_none=True)
+        inp.grad = None
+        module(inp).backward(g)
+    return timed(fwd, reps), timed(fwd_bwd, reps)
+
+
 def conv_rows(cnn: nn.Sequential, x: torch.Tensor, reps: int) -> tuple[list[dict], list[dict]]:
     """Per-conv and per-(BatchNorm, activation) timings along the CNN, on its own activations."""
     convs, pairs = [], []
@@ -63,43 +79,26 @@ def conv_rows(cnn: nn.Sequential, x: torch.Tensor, reps: int) -> tuple[list[dict
         if isinstance(layer, nn.Conv2d):
             first = i == 0
             inp = x.detach().requires_grad_(not first)
-            out = layer(inp)
-            g = torch.randn_like(out).contiguous(memory_format=torch.channels_last)
+            with torch.no_grad():
+                out = layer(inp)
             B, Co, H, W = out.shape
             Ci, k = layer.in_channels, layer.kernel_size[0] * layer.kernel_size[1]
             fwd_flop = 2 * B * Co * H * W * Ci * k
-            bwd_flop = fwd_flop * (1 if first else 2)
-
-            def fwd(layer=layer, inp=inp):
-                with torch.no_grad():
-                    layer(inp)
-
-            def bwd(layer=layer, inp=inp, g=g):
-                layer.zero_grad(set_to_none=True)
-                inp.grad = None
-                layer(inp).backward(g)
+            fwd_s, fwd_bwd_s = fwd_bwd_times(layer, inp, reps)
             convs.append({"layer": i, "shape": f"{Ci}->{Co} {layer.kernel_size[0]}x{layer.kernel_size[1]}"
-                          f"/{layer.stride[0]} at {H}x{W}", "fwd_s": timed(fwd, reps), "fwd_flop": fwd_flop,
-                          "fwd_bwd_s": timed(bwd, reps), "bwd_flop": bwd_flop})
-            x = out.detach()
+                          f"/{layer.stride[0]} at {H}x{W}", "fwd_s": fwd_s, "fwd_flop": fwd_flop,
+                          "fwd_bwd_s": fwd_bwd_s, "bwd_flop": fwd_flop * (1 if first else 2)})
+            x = out
             i += 1
         elif isinstance(layer, nn.BatchNorm2d) and i + 1 < len(layers):
             pair = nn.Sequential(layer, layers[i + 1])
             inp = x.detach().requires_grad_()
-            out = pair(inp)
-            g = torch.randn_like(out).contiguous(memory_format=torch.channels_last)
-
-            def fwd(pair=pair, inp=inp):
-                with torch.no_grad():
-                    pair(inp)
-
-            def bwd(pair=pair, inp=inp, g=g):
-                pair.zero_grad(set_to_none=True)
-                inp.grad = None
-                pair(inp).backward(g)
-            pairs.append({"layer": i, "bytes": out.numel() * out.element_size(), "fwd_s": timed(fwd, reps),
-                          "fwd_bwd_s": timed(bwd, reps)})
-            x = out.detach()
+            with torch.no_grad():
+                out = pair(inp)
+            fwd_s, fwd_bwd_s = fwd_bwd_times(pair, inp, reps)
+            pairs.append({"layer": i, "bytes": out.numel() * out.element_size(), "fwd_s": fwd_s,
+                          "fwd_bwd_s": fwd_bwd_s})
+            x = out
             i += 2
         else:
             x = layer(x).detach()
