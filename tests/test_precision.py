@@ -70,3 +70,11 @@ def test_allocator_mode_is_checked(monkeypatch):
     monkeypatch.setenv("ACTIONBIND_MALLOC", "jemalloc")
     with pytest.raises(ActionbindError, match="ACTIONBIND_MALLOC must be one of heap, threshold, default"):
         precision.tune_cpu_allocator()
+
+
+def test_cpu_model_reads_cpuinfo_and_falls_back(tmp_path):
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nvendor_id\t: AuthenticAMD\nmodel name\t: AMD EPYC 7B13\nflags\t: fpu\n")
+    assert precision.cpu_model(str(info)) == "AMD EPYC 7B13"
+    fallback = precision.cpu_model(str(tmp_path / "missing"))
+    assert isinstance(fallback, str) and fallback

@@ -35,6 +35,20 @@ def cpu_features() -> dict[str, bool | str]:
     return feats
 
 
+def cpu_model(cpuinfo: str = "/proc/cpuinfo") -> str:
+    """The CPU's model name (``cpuinfo`` on Linux, else the platform's processor string, else "unknown")."""
+    try:
+        with open(cpuinfo) as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor() or "unknown"
+
+
 def fast_bf16_cpu() -> bool:
     f = cpu_features()
     return bool(f["amx_tile"] or f["avx512_bf16"])

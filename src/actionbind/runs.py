@@ -97,11 +97,11 @@ def git_revision() -> str:
 
 def run_metadata(**extra: Any) -> dict[str, Any]:
     from actionbind.data.hdf5 import library_versions
-    from actionbind.precision import cpu_features
+    from actionbind.precision import cpu_features, cpu_model
 
     meta = {"actionbind_version": __version__, "git_revision": git_revision(), "host": socket.gethostname(),
             "platform": platform.platform(), "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
-            "cpu_features": cpu_features(), "versions": library_versions(),
+            "cpu_model": cpu_model(), "cpu_features": cpu_features(), "versions": library_versions(),
             "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
     meta.update(extra)
