@@ -20,30 +20,24 @@ A measurement script, not a test: the numbers depend on the machine and on what 
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import torch
 from torch import nn
 
-from actionbind.bench import matmul_peak, model_config, train_step_closure
+from actionbind.bench import matmul_peak, model_config, time_interleaved, train_step_closure
 from actionbind.models.encoders import object_extractor
 from actionbind.precision import tune_cpu_allocator
 
 # reads + writes of activation-sized tensors by BatchNorm + activation, forward and backward
 EAGER_PASSES = 13   # BN: stats 1, normalise 2; act: 2; act backward: 3; BN backward: reduce 2, input grad 3
 FUSED_PASSES = 8    # forward: stats 1, normalise + act 2; backward: reduce 2 (grad, x), input grad 3
+STEPS = {"large": ("hard", 5, 256), "medium": ("copy", 3, 1024)}
+"""The training step timed for each encoder: binding, slots, batch (Cubes hard attention; Atari C-SWM, Pong)."""
 
 
 def timed(fn, reps: int) -> float:
-    """Median seconds of ``reps`` calls after one warm-up call."""
-    fn()
-    times = []
-    for _ in range(reps):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
+    """Median seconds of ``reps`` calls after the warm-up calls of :func:`bench.time_interleaved`."""
+    return time_interleaved({"fn": fn}, {"fn": reps})["fn"]
 
 
 def copy_bandwidth(mb: int = 256, reps: int = 5) -> float:
@@ -53,10 +47,11 @@ def copy_bandwidth(mb: int = 256, reps: int = 5) -> float:
     return 2 * src.numel() * 4 / timed(lambda: dst.copy_(src), reps)
 
 
-def fwd_bwd_times(module: nn.Module, inp: torch.Tensor, reps: int) -> tuple[float, float]:
-    """Median seconds of ``module``'s forward alone and of its forward + backward (a random output gradient,
-    channels-last like the activations)."""
-    g = torch.randn_like(module(inp)).contiguous(memory_format=torch.channels_last)
+def fwd_bwd_times(module: nn.Module, inp: torch.Tensor, out: torch.Tensor, reps: int) -> tuple[float, float]:
+    """Median seconds of ``module``'s forward alone and of its forward + backward, timed in alternation
+    (``out``: a forward's output, whose shape the random output gradient takes, channels-last like the
+    activations)."""
+    g = torch.randn_like(out).contiguous(memory_format=torch.channels_last)
 
     def fwd():
         with torch.no_grad():
@@ -66,7 +61,8 @@ def fwd_bwd_times(module: nn.Module, inp: torch.Tensor, reps: int) -> tuple[floa
         module.zero_grad(set_to_none=True)
         inp.grad = None
         module(inp).backward(g)
-    return timed(fwd, reps), timed(fwd_bwd, reps)
+    times = time_interleaved({"fwd": fwd, "fwd_bwd": fwd_bwd}, {"fwd": reps, "fwd_bwd": reps})
+    return times["fwd"], times["fwd_bwd"]
 
 
 def conv_rows(cnn: nn.Sequential, x: torch.Tensor, reps: int) -> tuple[list[dict], list[dict]]:
@@ -84,7 +80,7 @@ def conv_rows(cnn: nn.Sequential, x: torch.Tensor, reps: int) -> tuple[list[dict
             B, Co, H, W = out.shape
             Ci, k = layer.in_channels, layer.kernel_size[0] * layer.kernel_size[1]
             fwd_flop = 2 * B * Co * H * W * Ci * k
-            fwd_s, fwd_bwd_s = fwd_bwd_times(layer, inp, reps)
+            fwd_s, fwd_bwd_s = fwd_bwd_times(layer, inp, out, reps)
             convs.append({"layer": i, "shape": f"{Ci}->{Co} {layer.kernel_size[0]}x{layer.kernel_size[1]}"
                           f"/{layer.stride[0]} at {H}x{W}", "fwd_s": fwd_s, "fwd_flop": fwd_flop,
                           "fwd_bwd_s": fwd_bwd_s, "bwd_flop": fwd_flop * (1 if first else 2)})
@@ -95,7 +91,7 @@ def conv_rows(cnn: nn.Sequential, x: torch.Tensor, reps: int) -> tuple[list[dict
             inp = x.detach().requires_grad_()
             with torch.no_grad():
                 out = pair(inp)
-            fwd_s, fwd_bwd_s = fwd_bwd_times(pair, inp, reps)
+            fwd_s, fwd_bwd_s = fwd_bwd_times(pair, inp, out, reps)
             pairs.append({"layer": i, "bytes": out.numel() * out.element_size(), "fwd_s": fwd_s,
                           "fwd_bwd_s": fwd_bwd_s})
             x = out
@@ -114,8 +110,9 @@ def main() -> None:
     ap.add_argument("--no-step", action="store_true", help="skip timing the whole training step")
     args = ap.parse_args()
     tune_cpu_allocator()
-    B = args.batch or (256 if args.encoder == "large" else 1024)
-    cfg = model_config(args.encoder, "hard" if args.encoder == "large" else "copy", slots=5 if args.encoder == "large" else 3)
+    binding, slots, batch = STEPS[args.encoder]
+    B = args.batch or batch
+    cfg = model_config(args.encoder, binding, slots)
     torch.manual_seed(0)
     cnn = object_extractor(args.encoder, cfg.in_channels, cfg.num_slots).to(memory_format=torch.channels_last)
     frames = torch.rand(B, cfg.in_channels, 50, 50).contiguous(memory_format=torch.channels_last)

@@ -68,7 +68,8 @@ def _loss_and_grads(m, data, kernels):
     set_kernels(m, kernels)
     loss, _ = contrastive_loss(m, *data)
     loss.backward()
-    return loss.detach().double(), {n: p.grad.double() for n, p in m.named_parameters() if p.grad is not None}
+    return loss.detach().double(), {n: p.grad.to(torch.float64, copy=True) for n, p in m.named_parameters()
+                                   if p.grad is not None}
 
 
 @pytest.mark.parametrize("binding", ["copy", "indexed", "soft", "hard"])
