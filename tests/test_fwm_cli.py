@@ -60,6 +60,12 @@ def test_train_eval_baseline_without_simulator(pp_dir):
     task = res["tasks"]["three-towers"]
     assert not task["ranking"]["3cm"]["simulated"] and task["ranking"]["3cm"]["demos"] == 2
     assert "attention" not in task and not (d / "runs/fwm/attention-three-towers.png").exists()
+    mo = task["ranking"]["3cm"]["motion"]
+    assert mo["rows"] == 2 and mo["positive_motion"] >= 0 and mo["negative_motion"] >= 0
+    assert all(0 <= mo[k] <= 1 for k in ("positive_moves_most", "positive_toward_most", "positive_worse_than_start"))
+    assert res["zero_shot"]["ranking"]["3cm"]["motion"] == mo                       # one zero-shot task
+    epoch = json.loads((d / "runs/fwm/metrics.jsonl").read_text().splitlines()[0])
+    assert epoch["fit_train"] > 0 and epoch["fit_eval"]["no_change"] > 0 and np.isfinite(epoch["fit_eval"]["model"])
     p = run("eval", "runs/fwm", "--data", "data/train.h5", "--no-ranking", "--copies", "0", cwd=d, ok=False)
     assert p.returncode == 1 and "copies" in p.stderr
 

@@ -142,3 +142,43 @@ def test_epochs_record_the_spike_flag(shapes_data, tmp_path):
     run = train_mod.train(tiny_cfg(shapes_data[0], tmp_path, epochs=1, run_name="s"), progress=False)
     line = json.loads((run / "metrics.jsonl").read_text().splitlines()[0])
     assert line["loss_spike"] is False and line["epoch"] == 0
+
+
+def test_fit_check_leaves_training_unchanged(shapes_data, tmp_path):
+    """The per-epoch eval-mode check draws no training randomness and updates no BatchNorm statistics."""
+    cfg = tiny_cfg(shapes_data[0], tmp_path, epochs=2)
+    on = train_mod.train(replace(cfg, run_name="on", fit_check=100), progress=False)
+    off = train_mod.train(replace(cfg, run_name="off", fit_check=0), progress=False)
+    a, b = load_file(str(on / "last.safetensors")), load_file(str(off / "last.safetensors"))
+    assert any("running_mean" in k for k in a)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    lines_on = [json.loads(x) for x in (on / "metrics.jsonl").read_text().splitlines()]
+    lines_off = [json.loads(x) for x in (off / "metrics.jsonl").read_text().splitlines()]
+    assert [x["loss"] for x in lines_on] == [x["loss"] for x in lines_off]
+    assert "fit_eval" not in lines_off[0] and "fit_train" not in lines_off[0]
+
+
+def test_fit_check_values(shapes_data, tmp_path):
+    """fit_eval is the eval-mode one-step error of the epoch's weights on the fixed sample, against a
+    transition-by-transition recomputation; fit_train is the mean positive energy over the epoch's batches."""
+    from actionbind.data import training_set
+
+    cfg = tiny_cfg(shapes_data[0], tmp_path, epochs=1, fit_check=50, run_name="f")
+    run = train_mod.train(cfg, progress=False)
+    line = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])
+    fit = line["fit_eval"]
+    model, _ = load_model(run, "last.safetensors")
+    data = training_set(cfg, torch.device("cpu"))
+    idx = train_mod.fit_sample(len(data), 50, cfg.seed)
+    assert len(set(idx.tolist())) == 50 and int(idx.max()) < len(data)
+    err, still = [], []
+    with torch.no_grad():
+        for i in idx.tolist():
+            obs, action, next_obs = data.batch(torch.tensor([i]))
+            z, zn = model.encode(obs), model.encode(next_obs)
+            err.append((model.step(z, action) - zn).pow(2).sum(-1).mean().item())
+            still.append((z - zn).pow(2).sum(-1).mean().item())
+    assert fit["model"] == pytest.approx(sum(err) / 50, rel=1e-4)
+    assert fit["no_change"] == pytest.approx(sum(still) / 50, rel=1e-4)
+    assert fit["ratio"] == pytest.approx(fit["model"] / fit["no_change"])
+    assert line["fit_train"] > 0 and model.training is False

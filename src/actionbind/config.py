@@ -143,6 +143,12 @@ class TrainConfig:
     code); joint: one pass over both, so train-mode statistics match what eval mode sees. On pick-and-place
     data, where every episode's first state occurs only as o_t and its last only as o_t+1, separate passes let
     a model learn the passes' systematic statistics gap, which eval mode does not reproduce (README)."""
+    fit_check: int = 2048
+    """After every epoch, the eval-mode one-step fit on this many training transitions (a fixed sample drawn
+    from --seed, not from the training RNG streams): the mean squared latent error of the prediction against
+    that of predicting no change, in metrics.jsonl (``fit_eval``) beside the train-mode error of the epoch's
+    batches (``fit_train``). A model that fits in train mode but not here depends on BatchNorm's batch
+    statistics (0: off)."""
     seed: int = 0
     """Training seed (weights, shuffling, negatives); the paper uses 0..19."""
     precision: Precision = "auto"
@@ -176,12 +182,12 @@ class TrainConfig:
     def __post_init__(self):
         if not isinstance(self.model, (ModelConfig, FWMConfig)):
             raise ActionbindError(f"model must be a ModelConfig or an FWMConfig, got {type(self.model).__name__}")
-        for name in ("epochs", "batch_size", "log_every", "threads", "max_train_episodes", "seed"):
+        for name in ("epochs", "batch_size", "log_every", "threads", "max_train_episodes", "seed", "fit_check"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int):
                 raise ActionbindError(f"{_flag('', name)} must be an integer, got {v!r}")
         positive(self, "epochs", "batch_size", "lr", "sigma", "log_every")
-        non_negative(self, "hinge", "threads", "max_train_episodes", "seed")
+        non_negative(self, "hinge", "threads", "max_train_episodes", "seed", "fit_check")
         choice(self, "hinge_mode", ("per_slot", "slot_mean"))
         choice(self, "encode_passes", ("separate", "joint"))
         choice(self, "precision", ("auto", "fp32", "bf16", "fp16"))

@@ -16,7 +16,8 @@ A record holds (``format`` ``actionbind-result``, ``format_version`` 1):
 * ``config``: the resolved training config, as ``config.json`` of the run folder;
 * ``metadata``: the run's ``metadata.json`` (versions, git revision, host, CPU features and GPU, device,
   precision, kernels, resumes);
-* ``epochs``: per epoch ``loss`` (the selection score), ``mean_batch_loss``, ``seconds``, ``transitions_per_s``;
+* ``epochs``: per epoch ``loss`` (the selection score), ``mean_batch_loss``, ``seconds``, ``transitions_per_s``,
+  and the one-step fit in train and eval mode (``fit_train``, ``fit_eval``) where the run logged it;
 * ``eval``: the full evaluation (grid worlds / Atari: Hits@k and MRR per horizon, slot correlation, slot fit and
   binding accuracy; pick and place: position RMSE and action ranking per task);
 * ``run`` (the run folder's name), ``train_seconds``, ``eval_seconds``, ``recorded`` (time stamp).
@@ -58,7 +59,7 @@ def build_record(run_dir: str | os.PathLike, evaluation: dict, *, row: str, pres
     meta_path = run_dir / "metadata.json"
     metadata = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     keep = ("epoch", "step", "loss", "mean_batch_loss", "best_loss", "improved", "loss_spike", "seconds",
-            "transitions_per_s")
+            "transitions_per_s", "fit_train", "fit_eval")
     epochs = [{k: r[k] for k in keep if k in r} for r in runs.read_jsonl(run_dir / "metrics.jsonl") if "epoch" in r]
     return {"format": FORMAT, "format_version": FORMAT_VERSION, "row": row, "preset": preset, "seed": seed,
             "tag": tag, "overrides": list(overrides), "config": config, "metadata": metadata, "epochs": epochs,

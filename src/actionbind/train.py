@@ -30,7 +30,7 @@ from actionbind.data.checks import check_data
 from actionbind.errors import ActionbindError
 from actionbind.models import build_model
 from actionbind.models.kernels import resolve_kernels, set_kernels
-from actionbind.models.loss import contrastive_loss
+from actionbind.models.loss import contrastive_loss, energy_norm
 from actionbind.precision import autocast, resolve_device, resolve_precision, tune_cpu_allocator
 from actionbind import interrupt, runs
 
@@ -64,6 +64,33 @@ def loss_spike(epoch: int, score: float, best: float) -> bool:
     """Whether an epoch's loss is a spike: over SPIKE_FACTOR times the best earlier epoch's, from epoch
     SPIKE_AFTER on (a loss that explodes but stays finite)."""
     return epoch >= SPIKE_AFTER and math.isfinite(best) and score > SPIKE_FACTOR * best
+
+
+def fit_sample(n: int, size: int, seed: int) -> torch.Tensor:
+    """The fixed training transitions of the per-epoch fit check: ``size`` of ``n`` (sorted int64), drawn from
+    their own generator of ``seed`` so the training RNG streams (and a resumed run) are untouched."""
+    return torch.from_numpy(np.sort(np.random.default_rng([seed, 7]).permutation(n)[:size]))
+
+
+@torch.no_grad()
+def eval_mode_fit(model: torch.nn.Module, data, idx: torch.Tensor, device: torch.device, precision: str,
+                  batch: int = 1024) -> dict[str, float]:
+    """The one-step fit of ``model`` in eval mode (BatchNorm's running statistics) on transitions ``idx`` of a
+    training set: the mean over transitions and slots of ||step(E(o_t), a) - E(o_t+1)||^2 (``model``) and of
+    ||E(o_t) - E(o_t+1)||^2 (``no_change``, predicting no change), and their ratio. Restores train mode."""
+    was_training = model.training
+    model.eval()
+    err = still = 0.0
+    for s in range(0, len(idx), batch):
+        obs, action, next_obs = data.batch(idx[s:s + batch])
+        with autocast(device, precision):
+            z, z_next = model.encode(obs).float(), model.encode(next_obs).float()      # [b, K, D] each
+            pred = model.step(z, action).float()                                        # [b, K, D]
+        err += (pred - z_next).pow(2).sum(-1).mean(-1).sum().item()
+        still += (z - z_next).pow(2).sum(-1).mean(-1).sum().item()
+    model.train(was_training)
+    n = max(len(idx), 1)
+    return {"model": err / n, "no_change": still / n, "ratio": err / still if still > 0 else float("nan")}
 
 
 def seed_everything(seed: int) -> None:
@@ -124,6 +151,7 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
     # -- data ----------------------------------------------------------------------------------------
     data = training_set(cfg, device)
     N = len(data)
+    fit_idx = fit_sample(N, cfg.fit_check, cfg.seed).to(device) if cfg.fit_check else None
 
     # -- model, optimiser, RNG -----------------------------------------------------------------------
     seed_everything(cfg.seed)
@@ -174,6 +202,7 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
             t0 = time.perf_counter()
             order = torch.randperm(N, generator=shuffle).to(device)
             total = torch.zeros((), dtype=torch.float64, device=device)
+            pos = torch.zeros((), dtype=torch.float64, device=device)
             for b in range(batches):
                 interrupt.check()                              # Ctrl-C / kill: stop between steps
                 idx = order[b * cfg.batch_size:(b + 1) * cfg.batch_size]
@@ -185,6 +214,7 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
                     raise ActionbindError(f"{e} at epoch {epoch} step {step} of {run_dir}: lower --lr or use "
                                           "--precision fp32") from None
                 total += parts["loss"]
+                pos += parts["pos"] * len(idx)
                 step += 1
                 if step % cfg.log_every == 0:
                     for k, v in parts.items():
@@ -212,10 +242,16 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
             record = {"epoch": epoch, "step": step, "loss": score, "mean_batch_loss": total.item() / batches,
                       "best_loss": best_score, "improved": improved, "loss_spike": spike,
                       "seconds": seconds, "transitions_per_s": N / seconds}
+            if fit_idx is not None:   # train mode: the epoch's positive energies; eval mode: the fixed sample
+                record["fit_train"] = pos.item() / N / energy_norm(cfg.sigma)
+                record["fit_eval"] = eval_mode_fit(model, data, fit_idx, device, precision)
             runs.append_jsonl(run_dir / "metrics.jsonl", record)
             # TensorBoard's epoch/<name> is metrics.jsonl's <name> (train/<part>: batch values every log_every steps)
             scalars = {k: record[k] for k in ("loss", "mean_batch_loss", "best_loss", "seconds", "transitions_per_s")}
             scalars["lr"] = opt.param_groups[0]["lr"]
+            if fit_idx is not None:
+                scalars.update(fit_train=record["fit_train"], fit_eval=record["fit_eval"]["model"],
+                               fit_no_change=record["fit_eval"]["no_change"])
             for k, v in scalars.items():
                 tb.add_scalar(f"epoch/{k}", v, epoch)
             tb.flush()

@@ -126,3 +126,36 @@ def test_slot_correlation_constant_dim_is_nan():
     z = np.random.default_rng(0).normal(size=(50, 3, 2))
     z[:, 2, 1] = 1.0
     assert np.isnan(slot_correlation(z))
+
+
+def test_distance_parts_decompose_the_distance(rng):
+    from actionbind.metrics.ranking import candidate_distances, distance_parts
+
+    start, target = rng.normal(size=(5, 3, 4)), rng.normal(size=(5, 3, 4))
+    cands = rng.normal(size=(5, 7, 3, 4))
+    motion, toward = distance_parts(start, target, cands)
+    base = ((target - start) ** 2).sum((1, 2))
+    np.testing.assert_allclose(base[:, None] + motion - 2 * toward, candidate_distances(target, cands),
+                               rtol=1e-5, atol=1e-5)
+    for n in range(5):                                   # brute force, one candidate at a time
+        for j in range(7):
+            m = (cands[n, j] - start[n]).ravel()
+            assert motion[n, j] == pytest.approx(m @ m)
+            assert toward[n, j] == pytest.approx(m @ (target[n] - start[n]).ravel())
+
+
+def test_motion_diagnostics_known_case():
+    from actionbind.metrics.ranking import motion_diagnostics
+
+    # row 0: the positive moves most but away from the target (it ranks last); row 1: a tie on motion.
+    motion = np.array([[4.0, 1.0, 1.0], [2.0, 2.0, 1.0]])
+    toward = np.array([[-1.0, 0.5, 0.0], [1.0, 0.0, 1.0]])
+    d = motion_diagnostics(motion, toward)
+    assert d["positive_motion"] == 3.0 and d["negative_motion"] == pytest.approx(1.25)
+    assert d["positive_toward"] == 0.0 and d["negative_toward"] == pytest.approx(0.375)
+    assert d["positive_moves_most"] == 1.0                 # the tie in row 1 counts for the positive
+    assert d["positive_toward_most"] == 0.5                # row 1 ties at 1.0; row 0 is behind
+    assert d["positive_worse_than_start"] == 0.5           # row 0: 4 > -2; row 1: 2 > 2 is false
+    assert motion_diagnostics(np.zeros((0, 3)), np.zeros((0, 3))) == {"rows": 0}
+    with pytest.raises(ValueError):
+        motion_diagnostics(motion, toward[:, :2])

@@ -14,7 +14,9 @@ Follows FWM §IV-A (``docs/protocol.md``, pick and place):
   the demo file (:func:`actionbind.data.pickplace.negatives.demo_negatives`). The 11 sequences are rolled out from E(s_0) and ranked by
   their squared distance to E(s_T) (:func:`actionbind.metrics.ranking.candidate_ranks`); where the true
   sequence stands among its copies (rank counts, the fraction ranked last, the mean fraction of copies
-  closer than it, ties) is reported beside Hits@1 (:func:`actionbind.metrics.ranking.rank_diagnostics`).
+  closer than it, ties) is reported beside Hits@1 (:func:`actionbind.metrics.ranking.rank_diagnostics`),
+  and why: each rollout's distance split into its predicted motion from E(s_0) and that motion's alignment
+  with the true change (``motion``; :func:`actionbind.metrics.ranking.motion_diagnostics`).
 * **Attention** (soft runs): alpha per object at every demo step, from the encoded state E(s_t) and from
   the rollout's predicted state; saved to ``attention-<task>.npz``/``.json``, a few demos plotted to PNG.
 """
@@ -38,7 +40,8 @@ from actionbind.data.pickplace.store import PickPlaceData, load_pickplace
 from actionbind.envs.pickplace.tasks import ZERO_SHOT_TASKS
 from actionbind.errors import ActionbindError
 from actionbind.metrics.probe import position_summary, probe_positions, train_probe
-from actionbind.metrics.ranking import candidate_distances, rank_diagnostics, ranking_metrics, ranks_from_distances
+from actionbind.metrics.ranking import (candidate_distances, distance_parts, motion_diagnostics, rank_diagnostics,
+                                       ranking_metrics, ranks_from_distances)
 from actionbind.precision import resolve_device
 from actionbind import interrupt, runs
 
@@ -146,7 +149,7 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
     if save:
         runs.save_weights(probe.state_dict(), run_dir / "probe.safetensors")
 
-    pooled: dict[str, list] = {"pos": [], "dists": {}}   # dists: eps -> [(task, candidate distances [n, M])]
+    pooled: dict = {"pos": [], "dists": {}, "motion": {}}   # eps -> [(task, [n, M] distances / motion, toward)]
     for path in data:
         d = load_pickplace(path)
         task = str(d.attrs.get("task", Path(path).stem))
@@ -184,7 +187,7 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
             for eps in eps_cm:
                 neg = demo_negatives(d, task, demos, eps, copies, max_tries, seed, simulate, goal_check_factory,
                                      negatives_cache, workers)
-                dists = []
+                dists, motion, toward = [], [], []
                 for e, demo in enumerate(tqdm(demos, desc=f"{task}: ranking at {eps:g} cm", unit=" demos",
                                               leave=False, disable=not progress)):
                     if not neg["ok"][e]:
@@ -195,14 +198,20 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
                     s = demo["states"]
                     zs, _ = rollout(model, z_all[s[:1]].expand(len(seqs), -1, -1), acts, dev)  # [M, T+1, K, Dz]
                     dists.append(candidate_distances(z_all[s[-1:]], zs[None, :, -1])[0])      # [M]
-                dist = np.stack(dists) if dists else np.zeros((0, copies + 1))
+                    mo, to = distance_parts(z_all[s[:1]], z_all[s[-1:]], zs[None, :, -1])       # [1, M] each
+                    motion.append(mo[0])
+                    toward.append(to[0])
+                empty = np.zeros((0, copies + 1))
+                dist, motion, toward = (np.stack(x) if x else empty for x in (dists, motion, toward))
                 r = ranks_from_distances(dist)
                 pooled["dists"].setdefault(eps, []).append((task, dist))
+                pooled["motion"].setdefault(eps, []).append((task, motion, toward))
                 res["ranking"][f"{eps:g}cm"] = {**(ranking_metrics(r, (1,)) if len(r) else {}), "demos": len(r),
                                                 "dropped": int((~neg["ok"]).sum()),
                                                 "resampled": int(neg["resampled"].sum()),
                                                 "simulated": bool(neg["simulated"]), "cache": neg["cache"],
-                                                "diagnostics": rank_diagnostics(dist)}
+                                                "diagnostics": rank_diagnostics(dist),
+                                                "motion": motion_diagnostics(motion, toward)}
 
         # -- attention read-out -----------------------------------------------------------------------
         if alpha_enc and save:
@@ -218,9 +227,11 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
                                                              flat["enc"])}
         dk = {f"{eps:g}cm": np.concatenate([d for t, d in lst if t in ZERO_SHOT_TASKS])
               for eps, lst in pooled["dists"].items()}
+        mk = {f"{eps:g}cm": [np.concatenate([x[i] for t, *x in lst if t in ZERO_SHOT_TASKS]) for i in (0, 1)]
+              for eps, lst in pooled["motion"].items()}
         results["zero_shot"]["ranking"] = {
             k: {**(ranking_metrics(ranks_from_distances(d), (1,)) if len(d) else {}), "demos": len(d),
-                "diagnostics": rank_diagnostics(d)} for k, d in dk.items()}
+                "diagnostics": rank_diagnostics(d), "motion": motion_diagnostics(*mk[k])} for k, d in dk.items()}
     results["seconds"] = time.perf_counter() - t0
     if save:
         runs.atomic_write_text(run_dir / "eval.json", json.dumps(results, indent=2))

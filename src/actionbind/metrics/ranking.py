@@ -149,3 +149,39 @@ def rank_diagnostics(d: np.ndarray) -> dict:
             "negatives_closer": float(np.mean(ranks / (M - 1))),
             "tied_rows": float(np.mean((d[:, 1:] == d[:, :1]).any(1))),
             "positive_distance_mean": float(d[:, 0].mean()), "negative_distance_mean": float(d[:, 1:].mean())}
+
+
+def distance_parts(start: np.ndarray | torch.Tensor, target: np.ndarray | torch.Tensor,
+                   candidates: np.ndarray | torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+    """Split each candidate's squared distance to its target into the predicted motion and its alignment.
+
+    With m = candidate - start and g = target - start (``start``, ``target`` [N, ...], ``candidates``
+    [N, M, ...]; all trailing values), ``||candidate - target||^2 = ||g||^2 + motion - 2 toward`` exactly,
+    where ``motion`` = ||m||^2 and ``toward`` = m . g, both float64 [N, M]. A candidate that moves far but not
+    towards the target (motion large, toward small) ranks behind one that barely moves.
+    """
+    s = torch.as_tensor(np.asarray(start), dtype=torch.float64).flatten(1)           # [N, C]
+    g = torch.as_tensor(np.asarray(target), dtype=torch.float64).flatten(1) - s      # [N, C]
+    m = torch.as_tensor(np.asarray(candidates), dtype=torch.float64).flatten(2) - s[:, None]  # [N, M, C]
+    return m.pow(2).sum(-1).numpy(), (m * g[:, None]).sum(-1).numpy()                 # [N, M] each
+
+
+def motion_diagnostics(motion: np.ndarray, toward: np.ndarray) -> dict:
+    """Why the positive (column 0) ranks where it does, from :func:`distance_parts` [N, M]: the mean predicted
+    motion and mean alignment with the true change (``toward``) of the positive and of the negatives, and the
+    fractions of rows where the positive moves the most (``positive_moves_most``), where it moves the most
+    towards the target (``positive_toward_most``; ties count for the positive in both), and where its rollout
+    ends farther from the target than its start does (``positive_worse_than_start``: motion > 2 toward, so
+    predicting no change would have been closer)."""
+    motion, toward = np.asarray(motion, np.float64), np.asarray(toward, np.float64)
+    if motion.shape != toward.shape or motion.ndim != 2:
+        raise ValueError(f"motion {motion.shape} and toward {toward.shape} must be one [N, M] shape")
+    N, M = motion.shape
+    if N == 0 or M < 2:
+        return {"rows": int(N)}
+    return {"rows": int(N), "positive_motion": float(motion[:, 0].mean()),
+            "negative_motion": float(motion[:, 1:].mean()),
+            "positive_toward": float(toward[:, 0].mean()), "negative_toward": float(toward[:, 1:].mean()),
+            "positive_moves_most": float(np.mean((motion[:, :1] >= motion[:, 1:]).all(1))),
+            "positive_toward_most": float(np.mean((toward[:, :1] >= toward[:, 1:]).all(1))),
+            "positive_worse_than_start": float(np.mean(motion[:, 0] > 2 * toward[:, 0]))}

@@ -38,9 +38,14 @@ def format_table(rows: dict[str, dict], horizons: Sequence[int] = (1, 5, 10)) ->
 
 def closer(ranking: dict) -> str:
     """`` closer N%``: the mean share of copies nearer than the true sequence (50% when it is like a random
-    candidate; :func:`actionbind.metrics.ranking.rank_diagnostics`), or nothing for older results."""
-    d = ranking.get("diagnostics") or {}
-    return f" closer {100 * d['negatives_closer']:.0f}%" if "negatives_closer" in d else ""
+    candidate; :func:`actionbind.metrics.ranking.rank_diagnostics`), and `` moves-most N%``: the share of demos
+    whose true sequence's rollout moves the farthest from E(s_0) of all its copies
+    (:func:`actionbind.metrics.ranking.motion_diagnostics`); nothing for older results."""
+    d, m = ranking.get("diagnostics") or {}, ranking.get("motion") or {}
+    out = f" closer {100 * d['negatives_closer']:.0f}%" if "negatives_closer" in d else ""
+    if "positive_moves_most" in m:   # where the true sequence's rollout moves the most
+        out += f" moves-most {100 * m['positive_moves_most']:.0f}%"
+    return out
 
 
 def format_fwm(name: str, result: dict, preset: str = "") -> str:
