@@ -54,6 +54,26 @@ def test_interrupted_collection_writes_no_file(tmp_path, sig, code, workers):
     assert not (tmp_path / "data/big.h5.lock").exists()
 
 
+def test_interrupted_parallel_collection_stops_its_running_chunks(tmp_path):
+    """A pick-and-place chunk takes a minute or more: a signal ends the workers' running chunks at once instead
+    of waiting for them, and the finished-chunk folder holds no partial file."""
+    pytest.importorskip("pybullet")
+    p, err = start(["collect", "pickplace-train-small", "--transitions", "100000", "--workers", "2",
+                    "--out", "data/pp.h5"], tmp_path)
+    wait_for(lambda: "".join(err).count("pybullet build time") >= 2 or p.poll() is not None,
+             "both workers importing the simulator")
+    time.sleep(2)                                        # into their first chunks (32 attempts each)
+    assert p.poll() is None, "".join(err)
+    t0 = time.time()
+    p.send_signal(signal.SIGTERM)
+    out = finish(p, err)
+    assert p.returncode == 143, out
+    assert time.time() - t0 < 30, "waited for the running chunks"
+    assert "rerun the same command" in out and not (tmp_path / "data/pp.h5").exists()
+    parts = tmp_path / "data/pp.h5.parts"
+    assert not list(parts.glob("chunk-*.h5")) and not (tmp_path / "data/pp.h5.lock").exists()
+
+
 @pytest.fixture
 def tiny_run_args(shapes_data):
     return ["train", "shapes-hard", "--train-data", shapes_data[0], "--eval-data", "", "--epochs", "50",
