@@ -85,6 +85,12 @@ def test_fig1_from_pickplace_records(tmp_path):
     assert "| soft | 2 | 3 | 4.00 ± 2.48 | 50.0 ± 0.00 | 1.36 / 96.3 |" in md
     text = report.build_report(recs, tmp_path / "figs", "figs")
     assert (tmp_path / "figs/fig1.png").exists() and "## Fig. 1" in text
+    assert "fit-" not in text                             # no record logged the per-epoch fit
+    for e in recs[0]["epochs"]:
+        e["fit_train"], e["fit_eval"] = 0.01, {"model": 0.05, "no_change": 0.1, "ratio": 0.5}
+    text = report.build_report(recs, tmp_path / "figs", "figs")
+    assert "![pickplace-soft-l1 one-step fit](figs/fit-pickplace-soft-l1.png)" in text and "fit-pickplace-soft-l2" not in text
+    assert (tmp_path / "figs/fit-pickplace-soft-l1.png").stat().st_size > 1000
 
 
 def test_report_errors(tmp_path):

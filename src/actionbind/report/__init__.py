@@ -21,7 +21,7 @@ from typing import Sequence
 
 from actionbind import runs
 from actionbind.errors import ActionbindError
-from actionbind.report.figures import plot_attention, plot_fig1, plot_losses, plot_slots
+from actionbind.report.figures import plot_attention, plot_fig1, plot_fit, plot_losses, plot_slots
 from actionbind.report.tables import (binding_markdown, fig1_markdown, fig1_points, group, per_seed_markdown,
                                       table1_markdown, hours)
 
@@ -69,6 +69,9 @@ def build_report(records: list[dict], figures: Path, link_base: str) -> str:
         if any(r["epochs"] for r in recs):
             plot_losses(row, recs, figures / f"loss-{_slug(row)}.png")
             out.append(f"![{row} loss]({link_base}/loss-{_slug(row)}.png)")
+        if any("fit_eval" in e for r in recs for e in r["epochs"]):
+            plot_fit(row, recs, figures / f"fit-{_slug(row)}.png")
+            out.append(f"![{row} one-step fit]({link_base}/fit-{_slug(row)}.png)")
         first = next((r for r in recs if r["eval"].get("sample") and r["eval"].get("slot_fit")), None)
         if first:
             plot_slots(row, first, figures / f"slots-{_slug(row)}.png")

@@ -39,6 +39,25 @@ def plot_losses(row: str, recs: list[dict], path: Path) -> None:
     _save(fig, path)
 
 
+def plot_fit(row: str, recs: list[dict], path: Path) -> None:
+    """The per-epoch one-step fit of every seed that logged it: eval mode (solid), train mode (dashed) and
+    predicting no change (dotted), squared latent error on a log scale."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for i, r in enumerate(recs):
+        eps = [e for e in r["epochs"] if "fit_eval" in e]
+        if not eps:
+            continue
+        x, c = [e["epoch"] for e in eps], f"C{i % 10}"
+        ax.plot(x, [e["fit_eval"]["model"] for e in eps], c=c, lw=1, label=f"seed {r['seed']}: eval mode")
+        ax.plot(x, [e["fit_train"] for e in eps], c=c, lw=1, ls="--", label=f"seed {r['seed']}: train mode")
+        ax.plot(x, [e["fit_eval"]["no_change"] for e in eps], c=c, lw=1, ls=":", label=f"seed {r['seed']}: no change")
+    ax.set_yscale("log")
+    ax.set(xlabel="epoch", ylabel="one-step squared latent error", title=row)
+    ax.legend(fontsize=7, ncol=2)
+    _save(fig, path)
+
+
 def plot_slots(row: str, rec: dict, path: Path) -> None:
     """Each slot's 2-D embedding over sampled eval frames, coloured by the row (top) and column (bottom) of the
     object assigned to the slot."""
