@@ -5,7 +5,10 @@ import numpy as np
 import pytest
 import torch
 
+from dataclasses import replace
+
 from actionbind.config import ModelConfig, TrainConfig
+from actionbind.errors import ActionbindError
 from actionbind.data.datasets import encode_actions
 from actionbind.data.hdf5 import load_episodes
 from actionbind.evaluate import evaluate_run
@@ -76,3 +79,34 @@ def test_tensorboard_has_epoch_eval_and_hparams(hard_run):
     hp = EventAccumulator(str(hard_run / "tb" / "hparams"))
     hp.Reload()
     assert "hparam/eval/1-step/hits@1" in hp.Tags()["scalars"]
+
+
+def test_evaluate_run_passes_every_eval_file(tmp_path, monkeypatch):
+    """A pick-and-place run is evaluated on all its demo files at once (Fig. 1 pools the zero-shot tasks); a
+    grid-world run takes one file; a config.json of before the tuple (one path string) still loads."""
+    import json
+
+    from actionbind import presets, runs
+    from actionbind.evaluate import pickplace
+
+    files = [tmp_path / f"demos-{t}.h5" for t in ("wall", "stairs")]
+    for f in files:
+        f.write_bytes(b"")
+    cfg = replace(presets.get(presets.TRAIN, "pickplace-soft-l1", "train"), eval_data=tuple(map(str, files)))
+    (tmp_path / "pp").mkdir()
+    runs.save_config(tmp_path / "pp", cfg, "pickplace-soft-l1")
+    seen = []
+    monkeypatch.setattr(pickplace, "evaluate_fwm", lambda run, data, **kw: seen.append(tuple(data)) or {"tasks": {}})
+    assert evaluate_run(tmp_path / "pp") == {"tasks": {}} and seen == [tuple(map(str, files))]
+
+    grid = replace(presets.get(presets.TRAIN, "shapes-hard", "train"), eval_data=tuple(map(str, files)))
+    (tmp_path / "grid").mkdir()
+    runs.save_config(tmp_path / "grid", grid, "shapes-hard")
+    with pytest.raises(ActionbindError, match="takes one eval dataset, the config names 2"):
+        evaluate_run(tmp_path / "grid")
+
+    old = json.loads((tmp_path / "grid/config.json").read_text())
+    old["eval_data"] = str(files[0])
+    (tmp_path / "grid/config.json").write_text(json.dumps(old))
+    assert runs.load_config(tmp_path / "grid")[0].eval_data == (str(files[0]),)
+    assert replace(grid, eval_data="").eval_data == ()

@@ -17,7 +17,7 @@ def pp_dir(pickplace_tiny):
 
 def test_train_resume_eval_soft(pp_dir):
     d = pp_dir
-    p = run("train", "pickplace-soft-l2", "--train-data", "data/train.h5", "--epochs", "1", "--batch-size", "16",
+    p = run("train", "pickplace-soft-l2", "--train-data", "data/train.h5", "--eval-data", "", "--epochs", "1", "--batch-size", "16",
             "--run-name", "soft", "--device", "cpu", cwd=d)
     assert "run folder: runs/soft" in p.stdout
     cfg = json.loads((d / "runs/soft/config.json").read_text())
@@ -48,7 +48,7 @@ def test_train_resume_eval_soft(pp_dir):
 
 def test_train_eval_baseline_without_simulator(pp_dir):
     d = pp_dir
-    run("train", "pickplace-fwm-l1", "--train-data", "data/train.h5", "--epochs", "1", "--batch-size", "32",
+    run("train", "pickplace-fwm-l1", "--train-data", "data/train.h5", "--eval-data", "", "--epochs", "1", "--batch-size", "32",
         "--run-name", "fwm", "--encode-passes", "joint", "--device", "cpu", cwd=d)
     assert json.loads((d / "runs/fwm/config.json").read_text())["encode_passes"] == "joint"
     p = run("eval", "runs/fwm", "--data", "data/demos.h5", "--copies", "3", "--no-simulate", "--probe-epochs", "1",

@@ -41,9 +41,17 @@ def test_training_presets_name_data_that_a_collect_preset_writes():
     written = {str(p) for _, c in presets.COLLECT.values() for p in outputs(c)}
     for name, (_, cfg) in presets.TRAIN.items():
         assert cfg.train_data in written, name
-        assert not cfg.eval_data or cfg.eval_data in written, name
+        assert all(p in written for p in cfg.eval_data), name
 
 
 def test_unknown_preset():
     with pytest.raises(ActionbindError, match="unknown train preset 'nope'"):
         presets.get(presets.TRAIN, "nope", "train")
+
+
+def test_zero_shot_tasks_match_the_envs():
+    from actionbind.envs.pickplace.tasks import ZERO_SHOT_TASKS
+
+    assert presets.ZERO_SHOT_TASKS == ZERO_SHOT_TASKS
+    ev = presets.get(presets.TRAIN, "pickplace-soft-l1", "train").eval_data
+    assert ev == tuple(f"data/pickplace-demos-{t}.h5" for t in ZERO_SHOT_TASKS)

@@ -114,8 +114,10 @@ class FWMConfig:
 class TrainConfig:
     train_data: str = "data/shapes-train.h5"
     """HDF5 training dataset written by `actionbind collect`."""
-    eval_data: str = ""
-    """Optional eval dataset: evaluated with the selected weights when training ends."""
+    eval_data: tuple[str, ...] = ()
+    """Evaluated with the selected weights when training ends: one dataset for the grid worlds and Atari; for
+    pick and place the demo files (one task each), whose pooled zero-shot results are Fig. 1's. Empty: no
+    evaluation (a single path is accepted as a one-file tuple)."""
     env: str = ""
     """Environment family of the data (shapes, cubes, pong, spaceinvaders, pickplace): every data file's env id
     is checked against it before training (empty: not checked)."""
@@ -197,7 +199,11 @@ class TrainConfig:
         choice(self, "env", ("", "shapes", "cubes", "pong", "spaceinvaders", "pickplace"))
         device_name(self)
         file_name(self, "train_data", "dataset file")
-        file_name(self, "eval_data", "dataset file", required=False)
+        paths = (self.eval_data,) if isinstance(self.eval_data, str) else tuple(self.eval_data)
+        object.__setattr__(self, "eval_data", tuple(p for p in paths if p))   # "" (--eval-data "") is none
+        for p in self.eval_data:
+            if not isinstance(p, str) or "\0" in p:
+                raise ActionbindError(f"--eval-data must name dataset files, got {p!r}")
         file_name(self, "out_dir", "folder")
         if "/" in self.run_name or self.run_name in (".", ".."):
             raise ActionbindError(f"--run-name must be a folder name (no '/'), got {self.run_name!r}")

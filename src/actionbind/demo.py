@@ -58,7 +58,7 @@ def run_demo(cfg: DemoConfig) -> dict:
     for name in cfg.models:
         base = presets.get(presets.TRAIN, name, "train")
         base = replace(base, epochs=cfg.epochs or base.epochs)
-        tcfg = replace(base, train_data=str(train_path), eval_data=str(eval_path), seed=cfg.seed,
+        tcfg = replace(base, train_data=str(train_path), eval_data=(str(eval_path),), seed=cfg.seed,
                        precision=cfg.precision, out_dir=str(work / "runs"),
                        run_name=f"{name}__seed{cfg.seed}__e{base.epochs}")
         run_dir = Path(tcfg.out_dir) / tcfg.run_name

@@ -13,6 +13,10 @@ from actionbind.config import (AtariCollectConfig, CollectConfig, FWMConfig, Mod
 from actionbind.errors import ActionbindError
 
 # -- data -----------------------------------------------------------------------------------------------
+ZERO_SHOT_TASKS = ("wall", "stairs", "two-towers", "three-towers")
+"""The pick-and-place tasks of Fig. 1's zero-shot evaluation (the envs' own tuple, kept here so that the presets
+import no simulator code; a test checks they agree)."""
+
 COLLECT: dict[str, tuple[str, CollectConfig | AtariCollectConfig]] = {
     "shapes-train": ("2D Shapes train set of Table 1: 1000 x 100 steps, seed 1",
                      CollectConfig("actionbind/ShapesTrain-v0", 1000, 1, "data/shapes-train.h5")),
@@ -38,12 +42,12 @@ COLLECT: dict[str, tuple[str, CollectConfig | AtariCollectConfig]] = {
     **{f"pickplace-demos-{t}": (f"pick and place: 100 successful {t} expert demos (zero-shot eval)"
                                 if t != "tower" else "pick and place: 100 successful tower demos (training task)",
                                 PickPlaceCollectConfig("demos", task=t, seed=1, out=f"data/pickplace-demos-{t}.h5"))
-       for t in ("tower", "wall", "stairs", "two-towers", "three-towers")},
+       for t in ("tower", *ZERO_SHOT_TASKS)},
 }
 
 # -- training -------------------------------------------------------------------------------------------
-_shapes = TrainConfig(train_data="data/shapes-train.h5", eval_data="data/shapes-eval.h5", env="shapes")
-_cubes = replace(_shapes, train_data="data/cubes-train.h5", eval_data="data/cubes-eval.h5", env="cubes")
+_shapes = TrainConfig(train_data="data/shapes-train.h5", eval_data=("data/shapes-eval.h5",), env="shapes")
+_cubes = replace(_shapes, train_data="data/cubes-train.h5", eval_data=("data/cubes-eval.h5",), env="cubes")
 
 
 def _model(binding: str, encoder: str) -> ModelConfig:
@@ -52,7 +56,7 @@ def _model(binding: str, encoder: str) -> ModelConfig:
 
 def _atari(game: str, binding: str) -> TrainConfig:
     slots = {"pong": 3, "spaceinvaders": 5}[game]
-    return TrainConfig(train_data=f"data/{game}-train.h5", eval_data=f"data/{game}-test.h5", env=game,
+    return TrainConfig(train_data=f"data/{game}-train.h5", eval_data=(f"data/{game}-test.h5",), env=game,
                        action_encoding="onehot", eval_dedup="mask",
                        model=ModelConfig(binding=binding, encoder="medium", in_channels=6, num_slots=slots,
                                          embed_dim=4, action_dim=6))
@@ -61,8 +65,9 @@ def _atari(game: str, binding: str) -> TrainConfig:
 def _pickplace(binding: str, layers: int) -> TrainConfig:
     """Fig. 1 settings: Adam 5e-5, batch 256, 200 epochs, slot-mean hinge, last-epoch weights, s_t and
     s_t+1 in separate encoder passes as in the papers' code (``--encode-passes joint`` is what trains a usable
-    model on this data; see the README's pick-and-place results)."""
+    model on this data; see the README's pick-and-place results). Evaluated on the four zero-shot tasks' demos."""
     return TrainConfig(train_data="data/pickplace-train.h5", env="pickplace",
+                       eval_data=tuple(COLLECT[f"pickplace-demos-{t}"][1].out for t in ZERO_SHOT_TASKS),
                        model=FWMConfig(binding=binding, layers=layers), epochs=200, batch_size=256, lr=5e-5,
                        hinge_mode="slot_mean", select_best=False)
 
@@ -83,10 +88,10 @@ TRAIN: dict[str, tuple[str, TrainConfig]] = {
                                model=ModelConfig(binding="indexed", encoder="small", action_dim=20))),
     "shapes-cswm-quick": ("quick demo: Shapes C-SWM on the small data sets, 8 epochs",
                           replace(_shapes, train_data="data/shapes-train-small.h5",
-                                  eval_data="data/shapes-eval-small.h5", epochs=8, model=_model("copy", "small"))),
+                                  eval_data=("data/shapes-eval-small.h5",), epochs=8, model=_model("copy", "small"))),
     "shapes-hard-quick": ("quick demo: Shapes hard attention on the small data sets, 8 epochs",
                           replace(_shapes, train_data="data/shapes-train-small.h5",
-                                  eval_data="data/shapes-eval-small.h5", epochs=8, model=_model("hard", "small"))),
+                                  eval_data=("data/shapes-eval-small.h5",), epochs=8, model=_model("hard", "small"))),
     "shapes-cswm-demo": ("the demo's C-SWM: Shapes, hidden width 128, lr 1e-3, 10 epochs (not a paper setting)",
                          replace(_shapes, epochs=10, lr=1e-3, model=ModelConfig(binding="copy", hidden=128))),
     "shapes-hard-demo": ("the demo's hard attention: Shapes, hidden width 128, lr 1e-3, 10 epochs (not a paper "

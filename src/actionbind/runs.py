@@ -304,6 +304,8 @@ def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
     for k, v in d.items():
         if isinstance(v, dict):
             out.update(_flatten(v, f"{prefix}{k}."))
+        elif isinstance(v, (tuple, list)) and all(isinstance(x, str) for x in v):
+            out[f"{prefix}{k}"] = ",".join(v)             # file lists (eval_data) as one hparam string
         else:
             out[f"{prefix}{k}"] = v
     return out

@@ -187,7 +187,7 @@ def missing_data(jobs: list[dict[str, Any]]) -> dict[str, str | None]:
     from actionbind.data import outputs
 
     writers = {str(p): name for name, (_, c) in presets.COLLECT.items() for p in outputs(c)}
-    need = {job["config"][k] for job in jobs for k in ("train_data", "eval_data") if job["config"][k]}
+    need = {p for job in jobs for p in (job["config"]["train_data"], *job["config"]["eval_data"]) if p}
     return {p: writers.get(str(Path(p))) for p in sorted(need) if not Path(p).exists()}
 
 

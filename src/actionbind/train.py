@@ -113,8 +113,8 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
         run_dir = Path(resume)
         cfg, preset = runs.load_config(run_dir)
     check_data(cfg, cfg.train_data, "train")
-    if cfg.eval_data:
-        check_data(cfg, cfg.eval_data, "eval")
+    for path in cfg.eval_data:
+        check_data(cfg, path, "eval")
     if cfg.track:
         runs.Tracker.require()
     created = resume is None and not (cfg.run_name and (Path(cfg.out_dir) / cfg.run_name).exists())

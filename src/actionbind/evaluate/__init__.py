@@ -17,13 +17,16 @@ from actionbind import runs
 def _gridworld(run_dir, cfg):
     from actionbind.evaluate.gridworld import evaluate
 
-    return evaluate(run_dir, cfg.eval_data, dedup=cfg.eval_dedup, device=cfg.device)
+    if len(cfg.eval_data) != 1:
+        raise ActionbindError(f"run {run_dir}: a {cfg.env or 'grid-world'} evaluation takes one eval dataset, "
+                              f"the config names {len(cfg.eval_data)}")
+    return evaluate(run_dir, cfg.eval_data[0], dedup=cfg.eval_dedup, device=cfg.device)
 
 
 def _pickplace(run_dir, cfg):
     from actionbind.evaluate.pickplace import evaluate_fwm
 
-    return evaluate_fwm(run_dir, (cfg.eval_data,), device=cfg.device)
+    return evaluate_fwm(run_dir, cfg.eval_data, device=cfg.device)
 
 
 EVALUATORS = {"cswm": _gridworld, "fwm": _pickplace}
@@ -36,8 +39,9 @@ def evaluate_run(run_dir: str | Path) -> dict | None:
     cfg, _ = runs.load_config(run_dir)
     if not cfg.eval_data:
         return None
-    if not Path(cfg.eval_data).exists():
-        raise ActionbindError(f"eval data {cfg.eval_data} of run {run_dir} not found")
+    for path in cfg.eval_data:
+        if not Path(path).exists():
+            raise ActionbindError(f"eval data {path} of run {run_dir} not found")
     result = EVALUATORS[cfg.model.kind](run_dir, cfg)
     runs.log_evaluation(run_dir, result)
     return result
@@ -54,7 +58,7 @@ def evaluate_config(cfg: EvalConfig | FWMEvalConfig) -> dict:
     if isinstance(cfg, FWMEvalConfig):
         from actionbind.evaluate.pickplace import evaluate_fwm
 
-        data = cfg.data or ((train_cfg.eval_data,) if train_cfg.eval_data else ())
+        data = cfg.data or train_cfg.eval_data
         if not data:
             raise ActionbindError(f"no demo files: pass --data DEMOS.h5 [...] (the run {cfg.run} names none)")
         return evaluate_fwm(cfg.run, data, probe_data=cfg.probe_data, probe_states=cfg.probe_states,
@@ -65,7 +69,9 @@ def evaluate_config(cfg: EvalConfig | FWMEvalConfig) -> dict:
                             negatives_cache=cfg.negatives_cache, workers=cfg.workers)
     from actionbind.evaluate.gridworld import evaluate
 
-    data = cfg.data or train_cfg.eval_data
+    if not cfg.data and len(train_cfg.eval_data) > 1:
+        raise ActionbindError(f"the run {cfg.run} names {len(train_cfg.eval_data)} eval datasets: pass one with --data")
+    data = cfg.data or (train_cfg.eval_data[0] if train_cfg.eval_data else "")
     if not data:
         raise ActionbindError(f"no eval dataset: pass --data (the run {cfg.run} names none)")
     return evaluate(cfg.run, data, horizons=cfg.horizons, ks=cfg.ks, dedup=cfg.dedup, ties=cfg.ties,
