@@ -24,9 +24,12 @@ def _gridworld(run_dir, cfg):
 
 
 def _pickplace(run_dir, cfg):
+    import torch
+
     from actionbind.evaluate.pickplace import evaluate_fwm
 
-    return evaluate_fwm(run_dir, cfg.eval_data, device=cfg.device)
+    # the simulator replays of the ranking's negatives run in one process per core this job was given
+    return evaluate_fwm(run_dir, cfg.eval_data, device=cfg.device, workers=max(1, torch.get_num_threads()))
 
 
 EVALUATORS = {"cswm": _gridworld, "fwm": _pickplace}
