@@ -135,8 +135,11 @@ def rank_diagnostics(d: np.ndarray) -> dict:
 
     ``rank_counts``: how many rows put the positive at each 0-based rank (optimistic ties); ``last``: the
     fraction of rows where every negative is strictly closer; ``negatives_closer``: the mean fraction of a
-    row's negatives strictly closer than the positive (0.5 when the positive is like a random candidate; above
-    it, the positive is systematically farther: a Hits@1 below the chance 1 / M); ``tied_rows``: the fraction
+    row's negatives strictly closer than the positive (above 0.5 the positive is systematically farther). Hits@1
+    can be far below the chance 1 / M at 0.5 too: when the negatives are small perturbations around the positive
+    and the model's distance is smooth in them, each is closer with probability about 1/2 and the rank counts
+    follow Binomial(M - 1, 1/2) (rank 0 with probability 2^-(M-1); the README's pick-and-place diagnosis);
+    ``tied_rows``: the fraction
     of rows with a negative at exactly the positive's distance; and the mean positive and negative distances.
     """
     d = np.asarray(d, np.float64)
