@@ -100,3 +100,25 @@ def test_probe_training_lowers_error():
     rmse = position_rmse(pred, target.numpy())
     mean_rmse = position_rmse(np.broadcast_to(target.numpy().reshape(-1, 3).mean(0), pred.shape), target.numpy())
     assert losses[-1] < losses[0] and rmse < 0.5 * mean_rmse
+
+
+def test_a_centred_positive_ranks_binomially():
+    """Why a model that ignores which action is right scores Hits@1 far below 1 / M on perturbed copies: with a
+    rollout linear in the actions, a target it misses and copies a + delta around the true a (moves small against
+    the miss, so the distance changes linearly in delta), each copy is closer with probability 1/2 and the
+    positive's rank follows Binomial(M - 1, 1/2). (Larger moves add |J delta|^2 > 0 and favour the positive.)"""
+    from math import comb
+
+    from actionbind.metrics.ranking import rank_diagnostics
+
+    rng = np.random.default_rng(0)
+    N, M, A, C = 20000, 11, 8, 16
+    W = rng.normal(size=(A, C))
+    a = rng.normal(size=(N, 1, A))
+    cands = np.concatenate([a, a + 1e-3 * rng.normal(size=(N, M - 1, A))], 1)       # [N, M, A] small moves
+    target = a[:, 0] @ W + rng.normal(size=(N, C))                                     # missed by the model
+    d = ((cands @ W - target[:, None]) ** 2).sum(-1)                                   # [N, M]
+    out = rank_diagnostics(d)
+    binom = np.array([comb(M - 1, k) for k in range(M)]) / 2 ** (M - 1)
+    np.testing.assert_allclose(np.array(out["rank_counts"]) / N, binom, atol=0.01)
+    assert out["negatives_closer"] == pytest.approx(0.5, abs=0.01) and out["rank_counts"][0] / N < 0.01
