@@ -120,3 +120,34 @@ def test_interrupted_evaluation_changes_nothing(tmp_path, shapes_data):
     out = finish(p, err)
     assert p.returncode == 130 and "interrupted by SIGINT" in out, out
     assert not (run / "eval.json").exists() and (run / "metrics.jsonl").read_text() == before
+
+
+def _spawned_children(pid):
+    """Processes whose parent is ``pid`` and that multiprocessing spawned (not its resource tracker)."""
+    out = []
+    for p in os.listdir("/proc"):
+        try:
+            if (p.isdigit() and open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()[1] == str(pid)
+                    and b"spawn_main" in open(f"/proc/{p}/cmdline", "rb").read()):
+                out.append(int(p))
+        except OSError:
+            pass
+    return out
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_collector_killed_with_9_leaves_no_helper_process(tmp_path, workers):
+    """The progress queue's server process and the workers of a pick-and-place collection end with the
+    collector, even under kill -9 (the queue server used to be orphaned for good)."""
+    pytest.importorskip("pybullet")
+    p, err = start(["collect", "pickplace-train-small", "--transitions", "100000", "--workers", workers,
+                    "--out", "data/pp.h5"], tmp_path)
+    wait_for(lambda: "pybullet build time" in "".join(err) or p.poll() is not None, "the first chunk")
+    helpers = _spawned_children(p.pid)                   # the queue server (up before the chunks) and workers
+    assert len(helpers) == 1 + (workers == "2") * 2, helpers
+    assert p.poll() is None and helpers, "".join(err)
+    p.kill()
+    p.wait(timeout=60)
+    wait_for(lambda: not any(os.path.exists(f"/proc/{h}") and open(f"/proc/{h}/stat").read().split()[2] != "Z"
+                             for h in helpers), "the helper processes to end", timeout=60)

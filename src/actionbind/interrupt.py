@@ -10,6 +10,7 @@ second signal raises at once. Without :func:`install` (library use), :func:`chec
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 
 _pending: int | None = None
@@ -57,3 +58,13 @@ def check() -> None:
     """Raise :class:`Interrupted` when a signal arrived since :func:`install`."""
     if _pending is not None:
         raise Interrupted(_pending)
+
+
+def end_with_parent(signum: int = signal.SIGTERM) -> None:
+    """Have the kernel send this process ``signum`` when the thread that started it ends, also when the parent
+    is killed with -9 (Linux ``PR_SET_PDEATHSIG``; elsewhere nothing): helper processes never outlive their
+    command."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, int(signum))        # 1 = PR_SET_PDEATHSIG

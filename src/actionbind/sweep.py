@@ -24,7 +24,6 @@ import hashlib
 import json
 import multiprocessing as mp
 import os
-import signal
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -235,10 +234,7 @@ def _node() -> str:
 def _job_process(spec: dict[str, Any], out_path: str) -> None:
     """Entry point of a local worker process: run the job, leave its outcome in ``out_path``."""
     interrupt.install()                              # stop between training steps on SIGTERM / SIGINT
-    if sys.platform.startswith("linux"):  # end with the sweep process, even when it is killed with -9
-        import ctypes
-
-        ctypes.CDLL(None).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+    interrupt.end_with_parent()                      # end with the sweep process, even when it is killed with -9
     try:
         outcome = run_job(spec)
     except KeyboardInterrupt:

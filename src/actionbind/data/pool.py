@@ -21,8 +21,10 @@ from actionbind.errors import ActionbindError
 
 
 def _worker_init(initializer: Callable | None, initargs: tuple) -> None:
-    """Workers leave Ctrl-C to the parent, which stops handing out chunks and shuts the pool down."""
+    """Workers leave Ctrl-C to the parent, which stops handing out chunks and shuts the pool down, and end
+    with it when it is killed with -9."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    interrupt.end_with_parent()
     if initializer is not None:
         initializer(*initargs)
 

@@ -173,7 +173,10 @@ def _progress_events(bar, kind: str, target: int):
     import threading
     import multiprocessing as mp
 
-    manager = mp.get_context("spawn").Manager()
+    from multiprocessing.managers import SyncManager
+
+    manager = SyncManager(ctx=mp.get_context("spawn"))
+    manager.start(interrupt.end_with_parent)         # no orphaned queue server when the collector is killed -9
     events = manager.Queue()
     done = threading.Event()
 
