@@ -73,18 +73,16 @@ def ordered_chunks(run: Callable[[int], Any], workers: int, *, count: int | None
                     window.append(pool.submit(run, c))
                 yield result
         except BaseException:                            # a signal, an error, or the consumer stopping early
-            _stop_workers(pool, window)
+            _stop_workers(pool)
             raise
         finally:
             for fut in window:
                 fut.cancel()
 
 
-def _stop_workers(pool: ProcessPoolExecutor, window: deque) -> None:
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
     """End the pool's processes now instead of letting their running chunks finish (a chunk can take minutes;
     the collectors write each finished chunk atomically, so a killed one leaves no partial file)."""
-    for fut in window:
-        fut.cancel()
     for proc in list((getattr(pool, "_processes", None) or {}).values()):   # the executor has no public terminate
         if proc.is_alive():
             proc.terminate()
