@@ -73,6 +73,8 @@ CASES = [
     (["train", "shapes-hard", "--train-data", "missing.h5"], 1, "train data missing.h5: no such file"),
     (["train", "shapes-hard", "--train-data", "data/train.h5", "--eval-data", "missing.h5"], 1,
      "eval data missing.h5: no such file"),
+    (["train", "shapes-hard", "--train-data", "data/train.h5"], 1,
+     "eval data data/shapes-eval.h5: no such file (`actionbind collect shapes-eval` writes it)"),
     (["train", "shapes-hard", "--train-data", "data/train.h5", "--epochs", "0"], 1, "--epochs must be a positive"),
     (["train", "shapes-hard", "--train-data", "data/train.h5", "--batch-size", "0"], 1, "--batch-size must be"),
     (["train", "shapes-hard", "--train-data", "data/train.h5", "--lr", "0"], 1, "--lr must be a positive number"),

@@ -7,6 +7,7 @@ e.g. ``actionbind train shapes-hard --seed 3 --epochs 50``.
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 from actionbind.config import (AtariCollectConfig, CollectConfig, FWMConfig, ModelConfig, PickPlaceCollectConfig,
                                TrainConfig)
@@ -44,6 +45,13 @@ COLLECT: dict[str, tuple[str, CollectConfig | AtariCollectConfig]] = {
                                 PickPlaceCollectConfig("demos", task=t, seed=1, out=f"data/pickplace-demos-{t}.h5"))
        for t in ("tower", *ZERO_SHOT_TASKS)},
 }
+
+def collect_preset_for(path: str | Path) -> str | None:
+    """The collect preset that writes ``path`` (as given, relative to the working folder), or None."""
+    from actionbind.data import outputs
+
+    return next((name for name, (_, c) in COLLECT.items() if Path(path) in outputs(c)), None)
+
 
 # -- training -------------------------------------------------------------------------------------------
 _shapes = TrainConfig(train_data="data/shapes-train.h5", eval_data=("data/shapes-eval.h5",), env="shapes")

@@ -183,11 +183,8 @@ def status(job: dict[str, Any], store: str) -> str:
 
 def missing_data(jobs: list[dict[str, Any]]) -> dict[str, str | None]:
     """Dataset paths the jobs need that do not exist -> the collect preset that writes each (or None)."""
-    from actionbind.data import outputs
-
-    writers = {str(p): name for name, (_, c) in presets.COLLECT.items() for p in outputs(c)}
     need = {p for job in jobs for p in (job["config"]["train_data"], *job["config"]["eval_data"]) if p}
-    return {p: writers.get(str(Path(p))) for p in sorted(need) if not Path(p).exists()}
+    return {p: presets.collect_preset_for(p) for p in sorted(need) if not Path(p).exists()}
 
 
 def run_job(spec: dict[str, Any]) -> dict[str, Any]:

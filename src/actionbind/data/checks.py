@@ -44,7 +44,10 @@ def check_data(cfg: Any, path: str | Path, role: str = "train", horizon: int = 1
     m = cfg.model
     what = f"{role} data {path}"
     if not Path(path).exists():
-        raise ActionbindError(f"{what}: no such file (`actionbind collect` writes it)")
+        from actionbind.presets import collect_preset_for
+
+        writer = collect_preset_for(path)
+        raise ActionbindError(f"{what}: no such file (`actionbind collect {writer or 'PRESET'}` writes it)")
     info = describe(path, m.kind)
     attrs, shapes = info["attrs"], info["shapes"]
     fam = env_family(attrs.get("env_id", ""))
