@@ -2,6 +2,9 @@
 
 import json
 import os
+import subprocess
+import sys
+import time
 
 import pytest
 import torch
@@ -103,3 +106,13 @@ def test_track_without_wandb_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_wandb)
     with pytest.raises(ActionbindError, match=r"\[track\]"):
         runs.Tracker(TrainConfig(track=True), tmp_path)
+
+
+def test_cpu_seconds_counts_work_and_finished_children_but_not_sleep():
+    c0 = runs.cpu_seconds()
+    time.sleep(0.3)
+    slept = runs.cpu_seconds() - c0
+    c0 = runs.cpu_seconds()
+    subprocess.run([sys.executable, "-c", "sum(i * i for i in range(3_000_000))"], check=True)
+    child = runs.cpu_seconds() - c0
+    assert slept < 0.1 and child > 0.05      # fixed work, not fixed time: a loaded machine changes neither

@@ -74,6 +74,8 @@ def test_sweep_runs_records_and_skips(work):
         assert rec["config"]["epochs"] == 2 and rec["metadata"]["git_revision"]
         assert set(rec["eval"]["horizons"]) == {"1", "5", "10"}
         assert ("binding" in rec["eval"]) == (preset == "shapes-hard")
+        assert rec["train_cpu_seconds"] == pytest.approx(sum(e["cpu_seconds"] for e in rec["epochs"]))
+        assert rec["train_cpu_seconds"] > 0 and rec["eval_cpu_seconds"] > 0
     events = [json.loads(l)["event"] for l in (work / "sw/sweep.jsonl").read_text().splitlines()]
     assert events == ["start", "done", "start", "done"]
     # the same command again: nothing to do, nothing started

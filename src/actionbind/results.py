@@ -16,11 +16,14 @@ A record holds (``format`` ``actionbind-result``, ``format_version`` 1):
 * ``config``: the resolved training config, as ``config.json`` of the run folder;
 * ``metadata``: the run's ``metadata.json`` (versions, git revision, host, CPU features and GPU, device,
   precision, kernels, resumes);
-* ``epochs``: per epoch ``loss`` (the selection score), ``mean_batch_loss``, ``seconds``, ``transitions_per_s``,
+* ``epochs``: per epoch ``loss`` (the selection score), ``mean_batch_loss``, ``seconds`` (wall),
+  ``cpu_seconds`` (process CPU time, all threads; older runs lack it), ``transitions_per_s``,
   and the one-step fit in train and eval mode (``fit_train``, ``fit_eval``) where the run logged it;
 * ``eval``: the full evaluation (grid worlds / Atari: Hits@k and MRR per horizon, slot correlation, slot fit and
   binding accuracy; pick and place: position RMSE and action ranking per task);
-* ``run`` (the run folder's name), ``train_seconds``, ``eval_seconds``, ``recorded`` (time stamp).
+* ``run`` (the run folder's name), ``train_seconds`` and ``eval_seconds`` (wall time, pauses included),
+  ``train_cpu_seconds`` and ``eval_cpu_seconds`` (CPU time; null where an epoch or the evaluation did not log it),
+  ``recorded`` (time stamp).
 """
 
 from __future__ import annotations
@@ -59,13 +62,16 @@ def build_record(run_dir: str | os.PathLike, evaluation: dict, *, row: str, pres
     meta_path = run_dir / "metadata.json"
     metadata = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     keep = ("epoch", "step", "loss", "mean_batch_loss", "best_loss", "improved", "loss_spike", "seconds",
-            "transitions_per_s", "fit_train", "fit_eval")
+            "cpu_seconds", "transitions_per_s", "fit_train", "fit_eval")
     epochs = [{k: r[k] for k in keep if k in r} for r in runs.read_jsonl(run_dir / "metrics.jsonl") if "epoch" in r]
     return {"format": FORMAT, "format_version": FORMAT_VERSION, "row": row, "preset": preset, "seed": seed,
             "tag": tag, "overrides": list(overrides), "config": config, "metadata": metadata, "epochs": epochs,
             "eval": evaluation, "run": run_dir.name,
             "train_seconds": sum(e.get("seconds", 0.0) for e in epochs),
-            "eval_seconds": evaluation.get("seconds"), "recorded": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+            "eval_seconds": evaluation.get("seconds"),
+            "train_cpu_seconds": (sum(e["cpu_seconds"] for e in epochs)
+                                  if epochs and all("cpu_seconds" in e for e in epochs) else None),
+            "eval_cpu_seconds": evaluation.get("cpu_seconds"), "recorded": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
 
 
 def write_record(store: str | os.PathLike, record: dict[str, Any]) -> Path:

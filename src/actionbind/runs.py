@@ -82,6 +82,16 @@ def save_torch(obj: Any, path: str | os.PathLike) -> None:
     atomic_write(path, lambda tmp: torch.save(obj, tmp))
 
 
+def cpu_seconds() -> float:
+    """CPU time of this process and its finished children (user + system, all threads), in seconds.
+
+    Differences of it give the CPU a training epoch or an evaluation used: unlike wall time they do not grow
+    while the process is paused (SIGSTOP) or waits for a core another program holds.
+    """
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 def git_revision() -> str:
     try:
         here = Path(__file__).resolve().parent

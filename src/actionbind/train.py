@@ -199,7 +199,7 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
     try:
         for epoch in range(start_epoch, cfg.epochs):
             model.train()
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), runs.cpu_seconds()
             order = torch.randperm(N, generator=shuffle).to(device)
             total = torch.zeros((), dtype=torch.float64, device=device)
             pos = torch.zeros((), dtype=torch.float64, device=device)
@@ -222,7 +222,7 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
                     bar.set_postfix(epoch=epoch, loss=f"{parts['loss'].item():.4f}")
                 bar.update(1)
             score = total.item() / N
-            seconds = time.perf_counter() - t0
+            seconds, cpu = time.perf_counter() - t0, runs.cpu_seconds() - c0
             improved = score < best_score
             spike = loss_spike(epoch, score, best_score)
             if spike:
@@ -241,13 +241,14 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
             # "loss" is the paper code's selection score, sum(batch losses) / N; mean_batch_loss is readable.
             record = {"epoch": epoch, "step": step, "loss": score, "mean_batch_loss": total.item() / batches,
                       "best_loss": best_score, "improved": improved, "loss_spike": spike,
-                      "seconds": seconds, "transitions_per_s": N / seconds}
+                      "seconds": seconds, "cpu_seconds": cpu, "transitions_per_s": N / seconds}
             if fit_idx is not None:   # train mode: the epoch's positive energies; eval mode: the fixed sample
                 record["fit_train"] = pos.item() / N / energy_norm(cfg.sigma)
                 record["fit_eval"] = eval_mode_fit(model, data, fit_idx, device, precision)
             runs.append_jsonl(run_dir / "metrics.jsonl", record)
             # TensorBoard's epoch/<name> is metrics.jsonl's <name> (train/<part>: batch values every log_every steps)
-            scalars = {k: record[k] for k in ("loss", "mean_batch_loss", "best_loss", "seconds", "transitions_per_s")}
+            scalars = {k: record[k] for k in ("loss", "mean_batch_loss", "best_loss", "seconds", "cpu_seconds",
+                                              "transitions_per_s")}
             scalars["lr"] = opt.param_groups[0]["lr"]
             if fit_idx is not None:
                 scalars.update(fit_train=record["fit_train"], fit_eval=record["fit_eval"]["model"],

@@ -25,6 +25,13 @@ def fake_record(row, seed, h1, corr=0.05, preset=None, binding=None, loss0=1.0):
             "run": f"{row}__seed{seed}", "train_seconds": 180.0, "eval_seconds": 30.0}
 
 
+def test_hours_take_cpu_time_where_recorded_else_wall_times_threads():
+    old = fake_record("shapes-hard", 0, 99.0)                 # 210 s wall, 2 threads, no CPU time
+    new = {**fake_record("shapes-hard", 1, 99.0), "train_cpu_seconds": 100.0, "eval_cpu_seconds": 8.0}
+    wall, core = tables.hours([old, new])
+    assert wall == pytest.approx(420 / 3600) and core == pytest.approx((210 * 2 + 108) / 3600)
+
+
 @pytest.mark.parametrize("ours,mean,std,mark", [(98.7, 98.7, 5.3, "1σ"), (93.4, 98.7, 5.3, "1σ"),
                                                 (93.3, 98.7, 5.3, "2σ"), (88.0, 98.7, 5.3, "out"),
                                                 (1.0, 1.0, 0.0, "1σ"), (0.99, 1.0, 0.0, "2σ"),

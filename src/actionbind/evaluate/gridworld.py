@@ -81,7 +81,7 @@ def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] =
 
 def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlation, batch, device, precision,
               embeddings, weights, save, progress) -> dict:
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), runs.cpu_seconds()
     dev = resolve_device(device)
     prec = resolve_precision(precision, dev)
     if dev.type == "cpu":
@@ -124,6 +124,7 @@ def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlatio
     if positions is not None and positions.shape[2] <= model.cfg.num_slots:
         results.update(slot_binding(model, z_all, paths.actions, positions, raw_actions, batch, dev, prec))
     results["seconds"] = time.perf_counter() - t0
+    results["cpu_seconds"] = runs.cpu_seconds() - c0
     results["encode_seconds"] = t_enc
     if embeddings:
         arrays = {"z_all": z_all.numpy()}

@@ -123,7 +123,7 @@ def evaluate_fwm(run_dir: str | Path, data: Sequence[str | Path], *, probe_data:
 def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, probe_lr, probe_batch, probe_hidden,
                   ranking, eps_cm, copies, max_tries, simulate, attention_demos, seed, weights, batch, device,
                   negatives_cache, workers, goal_check_factory, save, progress) -> dict:
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), runs.cpu_seconds()
     run_dir = Path(run_dir)
     dev = resolve_device(device)
     model, cfg = runs.load_model(run_dir, weights, device=str(dev))
@@ -233,6 +233,7 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
             k: {**(ranking_metrics(ranks_from_distances(d), (1,)) if len(d) else {}), "demos": len(d),
                 "diagnostics": rank_diagnostics(d), "motion": motion_diagnostics(*mk[k])} for k, d in dk.items()}
     results["seconds"] = time.perf_counter() - t0
+    results["cpu_seconds"] = runs.cpu_seconds() - c0
     if save:
         runs.atomic_write_text(run_dir / "eval.json", json.dumps(results, indent=2))
         runs.append_jsonl(run_dir / "metrics.jsonl", {"eval": results})
