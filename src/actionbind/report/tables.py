@@ -127,15 +127,14 @@ def hours(recs: list[dict]) -> tuple[float, float]:
     Core-hours are the recorded CPU time where a record has it (``train_cpu_seconds``, ``eval_cpu_seconds``),
     else its wall time times its torch threads (which counts pauses and waits as busy cores).
     """
-    def wall(r: dict, part: str) -> float:
-        return r.get(f"{part}_seconds") or 0.0
-
-    def core(r: dict, part: str) -> float:
-        cpu = r.get(f"{part}_cpu_seconds")
-        return cpu if cpu is not None else wall(r, part) * (r.get("metadata", {}).get("torch_threads") or 1)
-
-    parts = ("train", "eval")
-    return (sum(wall(r, p) for r in recs for p in parts) / 3600, sum(core(r, p) for r in recs for p in parts) / 3600)
+    wall = core = 0.0
+    for r in recs:
+        threads = r.get("metadata", {}).get("torch_threads") or 1
+        for part in ("train", "eval"):
+            w, cpu = r.get(f"{part}_seconds") or 0.0, r.get(f"{part}_cpu_seconds")
+            wall += w
+            core += cpu if cpu is not None else w * threads
+    return wall / 3600, core / 3600
 
 
 def table1_markdown(rows: dict[str, list[dict]]) -> str:
