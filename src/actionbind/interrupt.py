@@ -23,6 +23,9 @@ class Interrupted(KeyboardInterrupt):
         super().__init__(signal.Signals(signum).name)
         self.signum = signum
 
+    def __reduce__(self):                            # picklable: a worker process sends it to its parent
+        return type(self), (self.signum,)
+
 
 def _note(signum, frame):
     global _pending
