@@ -48,7 +48,8 @@ def worker_state(monkeypatch):
 
 def _signal_self_then_sleep(c):
     os.kill(os.getpid(), signal.SIGTERM)
-    time.sleep(30)                                   # never reached: the handler raises first
+    for _ in range(300):                             # the handler raises at the next bytecode
+        time.sleep(0.1)
     return c
 
 
