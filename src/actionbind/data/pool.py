@@ -122,14 +122,18 @@ def ordered_chunks(run: Callable[[int], Any], workers: int, *, count: int | None
 
 def _stop_workers(pool: ProcessPoolExecutor) -> None:
     """End the pool's processes now instead of letting their running chunks finish (the collectors write each
-    finished chunk atomically, so an ended one leaves no partial file): SIGTERM, then SIGKILL after
-    :data:`STOP_GRACE` seconds for a worker that has not ended."""
-    procs = [p for p in (getattr(pool, "_processes", None) or {}).values() if p.is_alive()]  # no public API
+    finished chunk atomically, so an ended one leaves no partial file): SIGTERM, then SIGKILL for what has not
+    ended after :data:`STOP_GRACE` seconds. Returns once the executor's manager thread, which reaps every worker,
+    has ended."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())         # the executor has no public API
+    manager = getattr(pool, "_executor_manager_thread", None)
     for proc in procs:
-        proc.terminate()
+        proc.terminate()                             # a no-op for a process already reaped
     pool.shutdown(wait=False, cancel_futures=True)
-    deadline = time.monotonic() + STOP_GRACE
-    for proc in procs:
-        proc.join(max(0.0, deadline - time.monotonic()))
-        if proc.is_alive():
+    if manager is not None:
+        manager.join(STOP_GRACE)
+    if manager is None or manager.is_alive():
+        for proc in procs:
             proc.kill()
+        if manager is not None:
+            manager.join(STOP_GRACE)
