@@ -7,8 +7,8 @@ import os
 import pickle
 import signal
 import time
-from concurrent.futures import ProcessPoolExecutor
 import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pytest

@@ -18,7 +18,6 @@ import functools
 import itertools
 import multiprocessing as mp
 import signal
-import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
