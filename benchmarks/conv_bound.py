@@ -1,7 +1,8 @@
 """Where the Cubes (large) and Atari (medium) training steps' time goes, against this machine's bounds.
 
-For one encoder at its training batch, the script times on the CPU, in fp32 and channels-last (the fast
-path's layout):
+For one encoder at its training batch, the script times on the CPU, channels-last (the fast path's layout), in
+fp32 or under bf16 autocast as training runs it (``--precision bf16``: convolutions in bf16, and so BatchNorm
+and the activations on their bf16 outputs):
 - each convolution alone, forward and backward (input and weight gradients; the first layer, which reads the
   frames, needs no input gradient), with its FLOPs and the fraction of the fp32 matmul peak it reaches;
 - each BatchNorm + activation pair alone, forward and backward, with the bytes an unfused eager pass moves
@@ -12,7 +13,7 @@ at the matmul peak plus the fused BatchNorm + activation traffic at the copy ban
 passes of a step (o_t and o_t+1 are encoded separately), against the measured CNN time and step time.
 Run from the repository root:
 
-    python benchmarks/conv_bound.py [--encoder large|medium] [--batch N] [--reps 3]
+    python benchmarks/conv_bound.py [--encoder large|medium] [--precision fp32|bf16] [--batch N] [--reps 3]
 
 A measurement script, not a test: the numbers depend on the machine and on what else runs on it.
 """
@@ -26,11 +27,12 @@ from torch import nn
 
 from actionbind.bench import matmul_peak, model_config, time_interleaved, train_step_closure
 from actionbind.models.encoders import object_extractor
-from actionbind.precision import tune_cpu_allocator
+from actionbind.precision import autocast, tune_cpu_allocator
 
 # reads + writes of activation-sized tensors by BatchNorm + activation, forward and backward
 EAGER_PASSES = 13   # BN: stats 1, normalise 2; act: 2; act backward: 3; BN backward: reduce 2, input grad 3
 FUSED_PASSES = 8    # forward: stats 1, normalise + act 2; backward: reduce 2 (grad, x), input grad 3
+CPU = torch.device("cpu")
 STEPS = {"large": ("hard", 5, 256), "medium": ("copy", 3, 1024)}
 """The training step timed for each encoder: binding, slots, batch (Cubes hard attention; Atari C-SWM, Pong)."""
 
@@ -47,25 +49,28 @@ def copy_bandwidth(mb: int = 256, reps: int = 5) -> float:
     return 2 * src.numel() * 4 / timed(lambda: dst.copy_(src), reps)
 
 
-def fwd_bwd_times(module: nn.Module, inp: torch.Tensor, out: torch.Tensor, reps: int) -> tuple[float, float]:
+def fwd_bwd_times(module: nn.Module, inp: torch.Tensor, out: torch.Tensor, reps: int,
+                  precision: str = "fp32") -> tuple[float, float]:
     """Median seconds of ``module``'s forward alone and of its forward + backward, timed in alternation
     (``out``: a forward's output, whose shape the random output gradient takes, channels-last like the
     activations)."""
     g = torch.randn_like(out).contiguous(memory_format=torch.channels_last)
 
     def fwd():
-        with torch.no_grad():
+        with torch.no_grad(), autocast(CPU, precision):
             module(inp)
 
     def fwd_bwd():
         module.zero_grad(set_to_none=True)
         inp.grad = None
-        module(inp).backward(g)
+        with autocast(CPU, precision):
+            y = module(inp)
+        y.backward(g)
     times = time_interleaved({"fwd": fwd, "fwd_bwd": fwd_bwd}, {"fwd": reps, "fwd_bwd": reps})
     return times["fwd"], times["fwd_bwd"]
 
 
-def conv_rows(cnn: nn.Sequential, x: torch.Tensor, reps: int) -> tuple[list[dict], list[dict]]:
+def conv_rows(cnn: nn.Sequential, x: torch.Tensor, reps: int, precision: str = "fp32") -> tuple[list[dict], list[dict]]:
     """Per-conv and per-(BatchNorm, activation) timings along the CNN, on its own activations."""
     convs, pairs = [], []
     layers = list(cnn)
@@ -75,12 +80,12 @@ def conv_rows(cnn: nn.Sequential, x: torch.Tensor, reps: int) -> tuple[list[dict
         if isinstance(layer, nn.Conv2d):
             first = i == 0
             inp = x.detach().requires_grad_(not first)
-            with torch.no_grad():
+            with torch.no_grad(), autocast(CPU, precision):
                 out = layer(inp)
             B, Co, H, W = out.shape
             Ci, k = layer.in_channels, layer.kernel_size[0] * layer.kernel_size[1]
             fwd_flop = 2 * B * Co * H * W * Ci * k
-            fwd_s, fwd_bwd_s = fwd_bwd_times(layer, inp, out, reps)
+            fwd_s, fwd_bwd_s = fwd_bwd_times(layer, inp, out, reps, precision)
             convs.append({"layer": i, "shape": f"{Ci}->{Co} {layer.kernel_size[0]}x{layer.kernel_size[1]}"
                           f"/{layer.stride[0]} at {H}x{W}", "fwd_s": fwd_s, "fwd_flop": fwd_flop,
                           "fwd_bwd_s": fwd_bwd_s, "bwd_flop": fwd_flop * (1 if first else 2)})
@@ -89,15 +94,16 @@ def conv_rows(cnn: nn.Sequential, x: torch.Tensor, reps: int) -> tuple[list[dict
         elif isinstance(layer, nn.BatchNorm2d) and i + 1 < len(layers):
             pair = nn.Sequential(layer, layers[i + 1])
             inp = x.detach().requires_grad_()
-            with torch.no_grad():
+            with torch.no_grad(), autocast(CPU, precision):
                 out = pair(inp)
-            fwd_s, fwd_bwd_s = fwd_bwd_times(pair, inp, out, reps)
+            fwd_s, fwd_bwd_s = fwd_bwd_times(pair, inp, out, reps, precision)
             pairs.append({"layer": i, "bytes": out.numel() * out.element_size(), "fwd_s": fwd_s,
                           "fwd_bwd_s": fwd_bwd_s})
             x = out
             i += 2
         else:
-            x = layer(x).detach()
+            with autocast(CPU, precision):
+                x = layer(x).detach()
             i += 1
     return convs, pairs
 
@@ -105,6 +111,8 @@ def conv_rows(cnn: nn.Sequential, x: torch.Tensor, reps: int) -> tuple[list[dict
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--encoder", choices=("large", "medium"), default="large")
+    ap.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
+                    help="bf16: under autocast, as training on an AMX / AVX512-BF16 CPU runs it")
     ap.add_argument("--batch", type=int, default=0, help="0: the training batch (large 256, medium 1024)")
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--no-step", action="store_true", help="skip timing the whole training step")
@@ -117,11 +125,12 @@ def main() -> None:
     cnn = object_extractor(args.encoder, cfg.in_channels, cfg.num_slots).to(memory_format=torch.channels_last)
     frames = torch.rand(B, cfg.in_channels, 50, 50).contiguous(memory_format=torch.channels_last)
 
-    peak = matmul_peak(torch.float32)
+    prec = args.precision
+    peak = matmul_peak(torch.float32 if prec == "fp32" else torch.bfloat16)
     bw = copy_bandwidth()
-    print(f"{args.encoder} encoder, batch {B}, fp32 channels-last, {torch.get_num_threads()} threads; "
+    print(f"{args.encoder} encoder, batch {B}, {prec} channels-last, {torch.get_num_threads()} threads; "
           f"matmul peak {peak / 1e9:.0f} GFLOP/s, copy bandwidth {bw / 1e9:.1f} GB/s (read + write)")
-    convs, pairs = conv_rows(cnn, frames, args.reps)
+    convs, pairs = conv_rows(cnn, frames, args.reps, prec)
     for c in convs:
         bwd_s = c["fwd_bwd_s"] - c["fwd_s"]
         print(f"  conv {c['shape']:<24} fwd {1e3 * c['fwd_s']:7.1f} ms ({c['fwd_flop'] / c['fwd_s'] / peak:4.0%} "
@@ -134,7 +143,8 @@ def main() -> None:
 
     def cnn_pass():
         cnn.zero_grad(set_to_none=True)
-        out = cnn(frames)
+        with autocast(CPU, prec):
+            out = cnn(frames)
         out.backward(torch.ones_like(out))
     cnn_s = timed(cnn_pass, args.reps)
     conv_flop = sum(c["fwd_flop"] + c["bwd_flop"] for c in convs)
@@ -143,7 +153,7 @@ def main() -> None:
           f"({conv_flop / 1e9:.1f} conv GFLOP at the peak + fused BN/activation traffic at the bandwidth); "
           f"{cnn_s / bound_s:.1f}x the bound")
     if not args.no_step:
-        step, flop = train_step_closure(cfg, B, "fp32", "eager")
+        step, flop = train_step_closure(cfg, B, prec, "eager")
         step_s = timed(step, args.reps)
         print(f"training step ({cfg.binding}, K = {cfg.num_slots}): {1e3 * step_s:.0f} ms, {flop / 1e9:.0f} GFLOP "
               f"({flop / step_s / peak:.0%} of peak); two CNN passes {1e3 * 2 * cnn_s:.0f} ms "

@@ -12,7 +12,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from actionbind.models import kernels
-from actionbind.models.kernels import edge, mlp as kmlp
+from actionbind.models.kernels import batchnorm, edge, mlp as kmlp
 from actionbind.models.layers import mlp
 from actionbind.precision import compute_dtype
 
@@ -79,6 +79,9 @@ class Encoder(nn.Module):
                 obs = obs.to(torch.float32, memory_format=layout).div_(255.0)   # [B, C, H, W], one copy
             elif nhwc:
                 obs = obs.contiguous(memory_format=layout)
+            B, _, H, W = obs.shape
+            if self.training and kernels.use_compiled(self.kernels, obs, B * H * W, kernels.MIN_BN_ROWS):
+                return self._fused_cnn(obs)                     # [B, K, h, w]
             return self.cnn(obs)                                # [B, K, h, w]
         conv = self.cnn[0]
         B, C, H, W = obs.shape
@@ -96,6 +99,21 @@ class Encoder(nn.Module):
             weight = weight / 255.0
         x = F.linear(patches, weight, conv.bias)                # [B, h, w, 32]
         return self.cnn[1:](x.permute(0, 3, 1, 2))              # [B, K, h, w]
+
+    def _fused_cnn(self, x: torch.Tensor) -> torch.Tensor:
+        """The CNN with each (BatchNorm, ReLU / LeakyReLU) pair as one fused training-mode pair."""
+        layers = list(self.cnn)
+        i = 0
+        while i < len(layers):
+            layer = layers[i]
+            slope = batchnorm.slope_of(layers[i + 1]) if i + 1 < len(layers) else None
+            if isinstance(layer, nn.BatchNorm2d) and slope is not None:
+                x = batchnorm.batchnorm_act(x, layer, slope)    # [B, C, H, W] channels-last
+                i += 2
+            else:
+                x = layer(x)
+                i += 1
+        return x
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         maps = self.extract(obs)                                # [B, K, h, w]

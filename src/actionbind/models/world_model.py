@@ -42,7 +42,9 @@ class WorldModel(nn.Module):
 
     def kernels_engage(self, batch: int) -> bool:
         """Whether a training batch of this size reaches a compiled kernel's size threshold."""
-        return kernels.engages(batch, self.cfg.num_slots, self.cfg.encoder == "small")
+        small = self.cfg.encoder == "small"
+        pixels = 0 if small else self.cfg.image_size ** 2     # medium / large: BatchNorm on full-size maps
+        return kernels.engages(batch, self.cfg.num_slots, small, pixels)
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
         """obs float [B, C, H, W] in [0, 1] or uint8 in [0, 255] -> slots [B, K, D] fp32."""

@@ -7,8 +7,8 @@ Every module with a fast path carries a ``kernels`` attribute, set for a whole m
 * ``eager``: the fast paths (same maths, fewer FLOPs and passes) in eager PyTorch;
 * ``compiled``: the fast paths with their elementwise work fused into kernels that ``torch.compile``
   (Inductor) generates for large CPU training batches (:mod:`.edge`: the edge MLP and the patch gather;
-  :mod:`.mlp`: the hidden blocks of the object, node and key MLPs). Smaller inputs, inference and CUDA stay
-  eager.
+  :mod:`.mlp`: the hidden blocks of the object, node and key MLPs; :mod:`.batchnorm`: the medium and large
+  encoders' BatchNorm + activation pairs). Smaller inputs, inference and CUDA stay eager.
 
 Compilation needs a C++ compiler: :func:`resolve_kernels` probes once and falls back to eager kernels where
 it fails. Shapes are static, so each new batch shape compiles once (cached on disk by Inductor).
@@ -30,6 +30,8 @@ MIN_MLP_ROWS = 2048
 """Smaller inputs run the MLP blocks of :mod:`.mlp` eagerly."""
 MIN_PATCH_BATCH = 256
 """Smaller batches gather the small encoder's patches eagerly (same reason)."""
+MIN_BN_ROWS = 65536
+"""Encoder activations with fewer rows (B * H * W) run BatchNorm + activation eagerly."""
 RECOMPILE_LIMIT = 64
 """Shapes and dtypes each kernel may be built for in one process. Dynamo's default (8) would, past that, run the
 kernel as eager Python (about 10x slower) without an error: a process that trains at many batch sizes would
@@ -99,11 +101,12 @@ def use_compiled(kernels: str, x: torch.Tensor, size: int, minimum: int) -> bool
     return kernels == "compiled" and x.device.type == "cpu" and torch.is_grad_enabled() and size >= minimum
 
 
-def engages(batch: int, num_slots: int, patch_encoder: bool = True) -> bool:
+def engages(batch: int, num_slots: int, patch_encoder: bool = True, bn_pixels: int = 0) -> bool:
     """Whether a C-SWM training batch of this size reaches any compiled kernel's size threshold
-    (``patch_encoder``: the encoder gathers patches, as the small one does)."""
+    (``patch_encoder``: the encoder gathers patches, as the small one does; ``bn_pixels``: H * W of the
+    activations its fused BatchNorm + activation pairs run on, 0 if it has none)."""
     return ((patch_encoder and batch >= MIN_PATCH_BATCH) or batch * num_slots >= MIN_MLP_ROWS
-            or batch * num_slots * (num_slots - 1) >= MIN_EDGES)
+            or batch * num_slots * (num_slots - 1) >= MIN_EDGES or batch * bn_pixels >= MIN_BN_ROWS)
 
 
 def set_kernels(model: torch.nn.Module, kernels: str) -> torch.nn.Module:
