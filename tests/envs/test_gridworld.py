@@ -9,7 +9,7 @@ import actionbind.envs  # noqa: F401
 from actionbind.envs import GRIDWORLD_IDS
 from actionbind.envs.gridworld import GridWorld, STENCILS, position_action, render_shapes
 
-# Golden vectors of shared/spec/gridworlds.md §6 (legacy mode).
+# Golden vectors of the legacy mode (docs/protocol.md §G6: the original code's RNG streams).
 GOLDEN = [
     (1, 0, [[3, 4], [0, 1], [3, 0], [4, 4], [1, 2]], [5, 11, 12, 8, 9, 11, 5, 15],
      [[3, 4], [0, 3], [2, 0], [4, 3], [1, 2]]),

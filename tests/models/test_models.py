@@ -41,7 +41,7 @@ def batch(cfg, B=32, dtype=torch.float32, seed=0):
     return obs, a, nxt, torch.randperm(B, generator=g)
 
 
-# Parameter counts by formula (shared/spec/cswm.md §10).
+# Parameter counts by formula (docs/protocol.md §C10).
 @pytest.mark.parametrize("binding,encoder,count", [
     ("copy", "small", 1_352_329), ("copy", "large", 2_630_697), ("hard", "small", 2_948_233),
     ("hard", "large", 4_226_601), ("soft", "small", 3_203_209), ("soft", "large", 4_481_577)])
