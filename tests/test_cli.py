@@ -101,7 +101,11 @@ def test_bench_smoke(tmp_path):
     fast = [r for r in res["training"] if r["path"] == "fast"]
     assert len(res["speedups"]) == len(fast)
     compiled = [s for s in res["speedups"] if s["kernels"] == "compiled"]
-    assert all("speedup_over_eager_kernels" in s for s in compiled)
+    # the eager-kernel twin runs at the reduced precision only (on a bf16 host the fp32 compiled row has none)
+    twins = {(r["model"], r["encoder"], r["precision"]) for r in fast if r["kernels"] == "eager"}
+    paired = [s for s in compiled if (s["model"], s["encoder"], s["precision"]) in twins]
+    assert all("speedup_over_eager_kernels" in s for s in paired) and bool(paired) == bool(compiled)
+    assert not any("speedup_over_eager_kernels" in s for s in compiled if s not in paired)
     assert bool(compiled) == (res["kernels"] == "compiled")
     assert all(r["kernels"] == ("reference" if r["path"] == "reference" else "eager")
                for r in res["training"] if r["encoder"] == "fwm")
