@@ -8,7 +8,9 @@ and the activations on their bf16 outputs):
 - each BatchNorm + activation pair alone, forward and backward, with the bytes an unfused eager pass moves
   (13 activation-sized reads and writes) and the fewest a fused pass could move (8);
 - the whole CNN forward and backward, and the whole training step (``bench.train_step_closure``);
-and measures the matmul peak and the copy bandwidth. The lower bound printed at the end is: every convolution
+and measures the matmul peak and the copy bandwidth. Where ``torch.compile`` can build CPU kernels, each pair and
+the whole CNN are also timed with the fused BatchNorm + activation kernels (``models/kernels/batchnorm.py``), as
+training with compiled kernels runs them, and the step with compiled kernels beside the eager one. The lower bound printed at the end is: every convolution
 at the matmul peak plus the fused BatchNorm + activation traffic at the copy bandwidth, times the two encoder
 passes of a step (o_t and o_t+1 are encoded separately), against the measured CNN time and step time.
 Run from the repository root:
@@ -26,7 +28,9 @@ import torch
 from torch import nn
 
 from actionbind.bench import matmul_peak, model_config, time_interleaved, train_step_closure
-from actionbind.models.encoders import object_extractor
+from actionbind.models import kernels
+from actionbind.models.encoders import Encoder
+from actionbind.models.kernels import batchnorm
 from actionbind.precision import autocast, tune_cpu_allocator
 
 # reads + writes of activation-sized tensors by BatchNorm + activation, forward and backward
@@ -70,7 +74,19 @@ def fwd_bwd_times(module: nn.Module, inp: torch.Tensor, out: torch.Tensor, reps:
     return times["fwd"], times["fwd_bwd"]
 
 
-def conv_rows(cnn: nn.Sequential, x: torch.Tensor, reps: int, precision: str = "fp32") -> tuple[list[dict], list[dict]]:
+class FusedPair(nn.Module):
+    """A (BatchNorm, activation) pair through the fused training-mode kernels."""
+
+    def __init__(self, bn: nn.BatchNorm2d, act: nn.Module):
+        super().__init__()
+        self.bn, self.slope = bn, batchnorm.slope_of(act)
+
+    def forward(self, x):
+        return batchnorm.batchnorm_act(x, self.bn, self.slope)
+
+
+def conv_rows(cnn: nn.Sequential, x: torch.Tensor, reps: int, precision: str = "fp32",
+              fused: bool = False) -> tuple[list[dict], list[dict]]:
     """Per-conv and per-(BatchNorm, activation) timings along the CNN, on its own activations."""
     convs, pairs = [], []
     layers = list(cnn)
@@ -99,6 +115,9 @@ def conv_rows(cnn: nn.Sequential, x: torch.Tensor, reps: int, precision: str = "
             fwd_s, fwd_bwd_s = fwd_bwd_times(pair, inp, out, reps, precision)
             pairs.append({"layer": i, "bytes": out.numel() * out.element_size(), "fwd_s": fwd_s,
                           "fwd_bwd_s": fwd_bwd_s})
+            if fused:
+                pairs[-1]["fused_fwd_bwd_s"] = fwd_bwd_times(FusedPair(layer, layers[i + 1]), inp, out, reps,
+                                                             precision)[1]
             x = out
             i += 2
         else:
@@ -122,7 +141,9 @@ def main() -> None:
     B = args.batch or batch
     cfg = model_config(args.encoder, binding, slots)
     torch.manual_seed(0)
-    cnn = object_extractor(args.encoder, cfg.in_channels, cfg.num_slots).to(memory_format=torch.channels_last)
+    enc = Encoder(args.encoder, cfg.in_channels, 50, cfg.num_slots, cfg.embed_dim).to(memory_format=torch.channels_last)
+    cnn = enc.cnn                                             # as object_extractor builds it
+    fused = kernels.compiled_kernels_available()
     frames = torch.rand(B, cfg.in_channels, 50, 50).contiguous(memory_format=torch.channels_last)
 
     prec = args.precision
@@ -130,7 +151,7 @@ def main() -> None:
     bw = copy_bandwidth()
     print(f"{args.encoder} encoder, batch {B}, {prec} channels-last, {torch.get_num_threads()} threads; "
           f"matmul peak {peak / 1e9:.0f} GFLOP/s, copy bandwidth {bw / 1e9:.1f} GB/s (read + write)")
-    convs, pairs = conv_rows(cnn, frames, args.reps, prec)
+    convs, pairs = conv_rows(cnn, frames, args.reps, prec, fused)
     for c in convs:
         bwd_s = c["fwd_bwd_s"] - c["fwd_s"]
         print(f"  conv {c['shape']:<24} fwd {1e3 * c['fwd_s']:7.1f} ms ({c['fwd_flop'] / c['fwd_s'] / peak:4.0%} "
@@ -140,24 +161,34 @@ def main() -> None:
         print(f"  BN + act after layer {p['layer'] - 1}: fwd+bwd {1e3 * p['fwd_bwd_s']:6.1f} ms; "
               f"{EAGER_PASSES} passes of {A / 1e6:.0f} MB at the copy bandwidth: {1e3 * EAGER_PASSES * A / bw:5.1f} ms,"
               f" fused ({FUSED_PASSES}): {1e3 * FUSED_PASSES * A / bw:5.1f} ms")
+        if fused:
+            print(f"    fused kernels: fwd+bwd {1e3 * p['fused_fwd_bwd_s']:6.1f} ms")
 
-    def cnn_pass():
+    def cnn_pass(run=cnn):
         cnn.zero_grad(set_to_none=True)
         with autocast(CPU, prec):
-            out = cnn(frames)
+            out = run(frames)
         out.backward(torch.ones_like(out))
-    cnn_s = timed(cnn_pass, args.reps)
+    times = time_interleaved({"eager": cnn_pass, **({"fused": lambda: cnn_pass(enc.fused_cnn)} if fused else {})},
+                             {"eager": args.reps, "fused": args.reps})
+    cnn_s = times["eager"]
     conv_flop = sum(c["fwd_flop"] + c["bwd_flop"] for c in convs)
     bound_s = conv_flop / peak + FUSED_PASSES * sum(p["bytes"] for p in pairs) / bw
     print(f"CNN forward + backward: {1e3 * cnn_s:.0f} ms measured; bound {1e3 * bound_s:.0f} ms "
           f"({conv_flop / 1e9:.1f} conv GFLOP at the peak + fused BN/activation traffic at the bandwidth); "
           f"{cnn_s / bound_s:.1f}x the bound")
+    if fused:
+        print(f"CNN forward + backward with the fused pairs: {1e3 * times['fused']:.0f} ms, "
+              f"{times['fused'] / bound_s:.1f}x the bound")
     if not args.no_step:
-        step, flop = train_step_closure(cfg, B, prec, "eager")
-        step_s = timed(step, args.reps)
-        print(f"training step ({cfg.binding}, K = {cfg.num_slots}): {1e3 * step_s:.0f} ms, {flop / 1e9:.0f} GFLOP "
-              f"({flop / step_s / peak:.0%} of peak); two CNN passes {1e3 * 2 * cnn_s:.0f} ms "
-              f"({2 * cnn_s / step_s:.0%} of it), their bound {1e3 * 2 * bound_s:.0f} ms")
+        modes = ("eager", "compiled") if fused else ("eager",)
+        steps = {m: train_step_closure(cfg, B, prec, m) for m in modes}
+        step_s = time_interleaved({m: s[0] for m, s in steps.items()}, {m: args.reps for m in modes})
+        for m in modes:
+            flop, cnn_m = steps[m][1], times["fused" if m == "compiled" else "eager"]
+            print(f"training step ({cfg.binding}, K = {cfg.num_slots}, {m} kernels): {1e3 * step_s[m]:.0f} ms, "
+                  f"{flop / 1e9:.0f} GFLOP ({flop / step_s[m] / peak:.0%} of peak); two CNN passes "
+                  f"{1e3 * 2 * cnn_m:.0f} ms ({2 * cnn_m / step_s[m]:.0%} of it), their bound {1e3 * 2 * bound_s:.0f} ms")
 
 
 if __name__ == "__main__":

@@ -81,7 +81,7 @@ class Encoder(nn.Module):
                 obs = obs.contiguous(memory_format=layout)
             B, _, H, W = obs.shape
             if self.training and kernels.use_compiled(self.kernels, obs, B * H * W, kernels.MIN_BN_ROWS):
-                return self._fused_cnn(obs)                     # [B, K, h, w]
+                return self.fused_cnn(obs)                     # [B, K, h, w]
             return self.cnn(obs)                                # [B, K, h, w]
         conv = self.cnn[0]
         B, C, H, W = obs.shape
@@ -100,7 +100,7 @@ class Encoder(nn.Module):
         x = F.linear(patches, weight, conv.bias)                # [B, h, w, 32]
         return self.cnn[1:](x.permute(0, 3, 1, 2))              # [B, K, h, w]
 
-    def _fused_cnn(self, x: torch.Tensor) -> torch.Tensor:
+    def fused_cnn(self, x: torch.Tensor) -> torch.Tensor:
         """The CNN with each (BatchNorm, ReLU / LeakyReLU) pair as one fused training-mode pair."""
         layers = list(self.cnn)
         i = 0
