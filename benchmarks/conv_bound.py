@@ -10,7 +10,8 @@ and the activations on their bf16 outputs):
 - the whole CNN forward and backward, and the whole training step (``bench.train_step_closure``);
 and measures the matmul peak and the copy bandwidth. Where ``torch.compile`` can build CPU kernels, each pair and
 the whole CNN are also timed with the fused BatchNorm + activation kernels (``models/kernels/batchnorm.py``), as
-training with compiled kernels runs them, and the step with compiled kernels beside the eager one. The lower bound printed at the end is: every convolution
+training with compiled kernels runs them, and the step with compiled kernels beside the eager one.
+The lower bound printed at the end is: every convolution
 at the matmul peak plus the fused BatchNorm + activation traffic at the copy bandwidth, times the two encoder
 passes of a step (o_t and o_t+1 are encoded separately), against the measured CNN time and step time.
 Run from the repository root:
@@ -188,7 +189,8 @@ def main() -> None:
             flop, cnn_m = steps[m][1], times["fused" if m == "compiled" else "eager"]
             print(f"training step ({cfg.binding}, K = {cfg.num_slots}, {m} kernels): {1e3 * step_s[m]:.0f} ms, "
                   f"{flop / 1e9:.0f} GFLOP ({flop / step_s[m] / peak:.0%} of peak); two CNN passes "
-                  f"{1e3 * 2 * cnn_m:.0f} ms ({2 * cnn_m / step_s[m]:.0%} of it), their bound {1e3 * 2 * bound_s:.0f} ms")
+                  f"{1e3 * 2 * cnn_m:.0f} ms ({2 * cnn_m / step_s[m]:.0%} of it), "
+                  f"their bound {1e3 * 2 * bound_s:.0f} ms")
 
 
 if __name__ == "__main__":

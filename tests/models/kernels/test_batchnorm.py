@@ -36,7 +36,8 @@ def run_both(x, g, slope, dtype, momentum=0.1, calls=2):
             y = kbn.batchnorm_act(xi, bn, slope) if fused else act(bn(xi))
             y.backward(g)
         out.append(dict(y=y.detach(), dx=xi.grad, dw=bn.weight.grad, db=bn.bias.grad, rm=bn.running_mean.clone(),
-                        rv=bn.running_var.clone(), n=bn.num_batches_tracked.clone(), layout=y.is_contiguous(memory_format=CL)))
+                        rv=bn.running_var.clone(), n=bn.num_batches_tracked.clone(),
+                        layout=y.is_contiguous(memory_format=CL)))
     return out
 
 
@@ -93,7 +94,8 @@ def test_encoders_with_the_fused_pairs_equal_the_eager_ones(encoder, monkeypatch
     real = kbn.batchnorm_act
     monkeypatch.setattr(kbn, "batchnorm_act", lambda *a: calls.append(1) or real(*a))
     monkeypatch.setattr(kernels, "MIN_BN_ROWS", 0)
-    kw = dict(encoder=encoder, in_channels=6, num_slots=3, embed_dim=4) if encoder == "medium" else dict(encoder=encoder)
+    kw = (dict(encoder=encoder, in_channels=6, num_slots=3, embed_dim=4) if encoder == "medium"
+          else dict(encoder=encoder))
     out = []
     for mode in ("compiled", "eager"):
         m, cfg = make("hard", torch.float64, **kw)

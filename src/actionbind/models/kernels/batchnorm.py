@@ -124,7 +124,8 @@ class BatchNormAct(torch.autograd.Function):
         p = -scale * invstd * (d_gamma / M)                     # [C] coefficient of x
         q = -scale * (d_beta / M) - p * mean                    # [C]
         dx2 = compiled(_input_grad)(g2, x2, scale, shift, p, q, ctx.slope)
-        return dx2.view(B, H, W, C).permute(0, 3, 1, 2), d_gamma.to(ctx.param_dtype), d_beta.to(ctx.param_dtype), None, None
+        dx = dx2.view(B, H, W, C).permute(0, 3, 1, 2)          # [B, C, H, W] channels-last
+        return dx, d_gamma.to(ctx.param_dtype), d_beta.to(ctx.param_dtype), None, None
 
 
 def slope_of(act: nn.Module) -> float | None:
