@@ -80,7 +80,7 @@ class FusedPair(nn.Module):
 
     def __init__(self, bn: nn.BatchNorm2d, act: nn.Module):
         super().__init__()
-        self.bn, self.slope = bn, batchnorm.slope_of(act)
+        self.bn, self.slope = bn, batchnorm.fusable_slope(bn, act)
 
     def forward(self, x):
         return batchnorm.batchnorm_act(x, self.bn, self.slope)
@@ -142,8 +142,8 @@ def main() -> None:
     B = args.batch or batch
     cfg = model_config(args.encoder, binding, slots)
     torch.manual_seed(0)
-    enc = Encoder(args.encoder, cfg.in_channels, 50, cfg.num_slots, cfg.embed_dim).to(memory_format=torch.channels_last)
-    cnn = enc.cnn                                             # as object_extractor builds it
+    enc = Encoder(args.encoder, cfg.in_channels, 50, cfg.num_slots, cfg.embed_dim)
+    cnn = enc.cnn.to(memory_format=torch.channels_last)       # object_extractor's CNN
     fused = kernels.compiled_kernels_available()
     frames = torch.rand(B, cfg.in_channels, 50, 50).contiguous(memory_format=torch.channels_last)
 

@@ -106,8 +106,8 @@ class Encoder(nn.Module):
         i = 0
         while i < len(layers):
             layer = layers[i]
-            slope = batchnorm.slope_of(layers[i + 1]) if i + 1 < len(layers) else None
-            if isinstance(layer, nn.BatchNorm2d) and layer.affine and layer.track_running_stats and slope is not None:
+            slope = batchnorm.fusable_slope(layer, layers[i + 1]) if i + 1 < len(layers) else None
+            if slope is not None:
                 x = batchnorm.batchnorm_act(x, layer, slope)    # [B, C, H, W] channels-last
                 i += 2
             else:

@@ -140,3 +140,12 @@ def test_cubes_and_atari_training_batches_engage_the_kernels():
     assert kernels.engages(256, 5, patch_encoder=False, bn_pixels=50 * 50)       # Cubes, batch 256
     assert kernels.engages(1024, 3, patch_encoder=False, bn_pixels=50 * 50)      # Atari, batch 1024
     assert not kernels.engages(8, 5, patch_encoder=False, bn_pixels=50 * 50)
+
+
+def test_only_affine_batchnorms_with_running_statistics_and_relu_kinds_are_fused():
+    assert kbn.fusable_slope(nn.BatchNorm2d(4), nn.ReLU()) == 0.0
+    assert kbn.fusable_slope(nn.BatchNorm2d(4), nn.LeakyReLU(0.01)) == 0.01
+    assert kbn.fusable_slope(nn.BatchNorm2d(4, affine=False), nn.ReLU()) is None
+    assert kbn.fusable_slope(nn.BatchNorm2d(4, track_running_stats=False), nn.ReLU()) is None
+    assert kbn.fusable_slope(nn.BatchNorm2d(4), nn.Sigmoid()) is None
+    assert kbn.fusable_slope(nn.ReLU(), nn.ReLU()) is None

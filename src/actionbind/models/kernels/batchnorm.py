@@ -128,8 +128,11 @@ class BatchNormAct(torch.autograd.Function):
         return dx, d_gamma.to(ctx.param_dtype), d_beta.to(ctx.param_dtype), None, None
 
 
-def slope_of(act: nn.Module) -> float | None:
-    """The negative slope of a ReLU (0) or LeakyReLU, None for another activation."""
+def fusable_slope(bn: nn.Module, act: nn.Module) -> float | None:
+    """The activation's negative slope (ReLU 0, LeakyReLU its own) if (``bn``, ``act``) is a pair
+    :func:`batchnorm_act` can run: an affine BatchNorm2d with running statistics; None otherwise."""
+    if not (isinstance(bn, nn.BatchNorm2d) and bn.affine and bn.track_running_stats):
+        return None
     if isinstance(act, nn.ReLU):
         return 0.0
     if isinstance(act, nn.LeakyReLU):
