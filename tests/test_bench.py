@@ -69,3 +69,20 @@ def test_medium_encoder_step_is_the_atari_model(slots):
     step()
     assert flops > 0 and any(not torch.equal(p, q) for p, q in zip(step.model.parameters(), before))
     assert label({"encoder": "medium", "slots": slots}).strip() == f"medium-K{slots}"
+
+
+def test_fwm_rows_per_depth_pair_with_their_own_reference():
+    """``fwm_layers`` times the factored model at each GNN depth; rows are labelled and paired by depth, and the
+    fast step counts fewer FLOPs than the reference (edge Linears off the K(K-1) edges, the value per sample)."""
+    from actionbind.bench import bench_training, label, model_config
+
+    assert model_config("fwm", "soft", layers=3).layers == 3
+    cfg = BenchConfig(models=("soft",), encoders=("fwm",), fwm_layers=(1, 2), large_batch=2, steps=1,
+                      reference_steps=1, precision="fp32", kernels="eager")
+    rows = bench_training(cfg, "fp32")
+    assert sorted((r["layers"], r["path"]) for r in rows) == [(1, "fast"), (1, "reference"), (2, "fast"),
+                                                              (2, "reference")]
+    assert {label(r).strip() for r in rows} == {"fwm-L1", "fwm-L2"}
+    by = {(r["layers"], r["path"]): r["flops_per_step"] for r in rows}
+    assert by[(2, "fast")] > by[(1, "fast")] and by[(2, "reference")] > by[(2, "fast")]
+    assert sorted(s["layers"] for s in speedups(rows)) == [1, 2]

@@ -45,9 +45,12 @@ class BenchConfig:
     """Bindings to benchmark."""
     encoders: tuple[str, ...] = ("small", "medium", "large", "fwm")
     """Encoders to benchmark (small: Shapes, medium: Atari, 6 x 50 x 50 frame pairs and one-hot actions of 6,
-    large: Cubes, fwm: the factored pick-and-place model with one GNN layer, copy and soft bindings only)."""
+    large: Cubes, fwm: the factored pick-and-place model with ``fwm_layers`` GNN layers, copy and soft bindings
+    only)."""
     atari_slots: tuple[int, ...] = (3, 5)
     """Slot counts of the medium (Atari) encoder: Pong 3, Space Invaders 5."""
+    fwm_layers: tuple[int, ...] = (1,)
+    """GNN depths L of the factored model (Fig. 1 sweeps 1-4; the GNN's share of the step grows with L)."""
     batch: int = 1024
     """Batch size for the small and medium encoders (the paper's 1024)."""
     large_batch: int = 256
@@ -111,12 +114,12 @@ def matmul_peaks(precision: str, device: torch.device = torch.device("cpu")) -> 
     return out
 
 
-def model_config(encoder: str, binding: str, slots: int = 5) -> ModelConfig | FWMConfig:
+def model_config(encoder: str, binding: str, slots: int = 5, layers: int = 1) -> ModelConfig | FWMConfig:
     """The benchmarked model of an encoder: small (Shapes) and large (Cubes) with the presets' 14-dim
     position actions, medium as the Atari presets (``slots`` objects, D = 4, one-hot actions of 6), fwm the
-    factored model."""
+    factored model with ``layers`` GNN layers."""
     if encoder == "fwm":
-        return FWMConfig(binding=binding)
+        return FWMConfig(binding=binding, layers=layers)
     if encoder == "medium":
         return ModelConfig(binding=binding, encoder="medium", in_channels=6, num_slots=slots, embed_dim=4,
                            action_dim=6)
@@ -193,13 +196,15 @@ def time_interleaved(steps: dict[str, Callable[[], None]], rounds: dict[str, int
 def bench_training(cfg: BenchConfig, precision: str, device: torch.device = torch.device("cpu")) -> list[dict]:
     rows = []
     compiled = resolve_kernels(cfg.kernels, device)
-    cases = [(enc, k) for enc in cfg.encoders for k in (cfg.atari_slots if enc == "medium" else (0,))]
-    for enc, slots in cases:
+    cases = [(enc, k) for enc in cfg.encoders
+             for k in (cfg.atari_slots if enc == "medium" else cfg.fwm_layers if enc == "fwm" else (0,))]
+    for enc, k_or_l in cases:
+        slots, layers = (k_or_l, 1) if enc == "medium" else (5, k_or_l or 1)
         B = cfg.batch if enc in ("small", "medium") else cfg.large_batch
         for binding in cfg.models:
             if enc == "fwm" and binding not in ("copy", "soft"):
                 continue
-            mcfg = model_config(enc, binding, slots)
+            mcfg = model_config(enc, binding, slots, layers)
             # the kernels training would run: eager for the factored model and where no kernel reaches its size
             kern = compiled if build_model(mcfg).kernels_engage(B) else "eager"
             # (path, precision, kernels): the fast path as training runs it, then its eager-kernel form, fp32,
@@ -218,7 +223,7 @@ def bench_training(cfg: BenchConfig, precision: str, device: torch.device = torc
                 r = {"ms_per_step": 1000 * sec, "transitions_per_s": B / sec, "flops_per_step": flops[(path, prec, k)],
                      "flop_per_s": flops[(path, prec, k)] / sec}
                 r.update(model=binding, encoder=enc, slots=mcfg.num_slots, batch=B, path=path, precision=prec,
-                         kernels=k, device=str(device))
+                         kernels=k, device=str(device), **({"layers": layers} if enc == "fwm" else {}))
                 rows.append(r)
                 print(f"  {label(r)} {binding:4s} {path:9s} {prec:4s} {k:8s} {r['ms_per_step']:9.1f} ms/step "
                       f"{r['transitions_per_s']:8.0f} tr/s {r['flops_per_step'] / 1e9:7.1f} GFLOP "
@@ -227,8 +232,10 @@ def bench_training(cfg: BenchConfig, precision: str, device: torch.device = torc
 
 
 def label(row: dict) -> str:
-    """Encoder name of a result row, with K for the medium (Atari) encoder: ``medium-K3``."""
-    name = f"{row['encoder']}-K{row['slots']}" if row["encoder"] == "medium" else row["encoder"]
+    """Encoder name of a result row, with K for the medium (Atari) encoder (``medium-K3``) and L for the
+    factored model (``fwm-L1``)."""
+    name = (f"{row['encoder']}-K{row['slots']}" if row["encoder"] == "medium"
+            else f"fwm-L{row.get('layers', 1)}" if row["encoder"] == "fwm" else row["encoder"])
     return f"{name:9s}"
 
 
@@ -239,11 +246,11 @@ def speedups(rows: list[dict]) -> list[dict]:
     for r in rows:
         if r["path"] != "fast":
             continue
-        key = lambda x: (x["model"], x["encoder"], x.get("slots"))
+        key = lambda x: (x["model"], x["encoder"], x.get("slots"), x.get("layers"))
         same = [x for x in rows if key(x) == key(r)]
         ref = [x for x in same if x["path"] == "reference"]
         s = {"model": r["model"], "encoder": r["encoder"], "slots": r.get("slots"), "precision": r["precision"],
-             "kernels": r["kernels"]}
+             "kernels": r["kernels"], **({"layers": r["layers"]} if "layers" in r else {})}
         if ref:
             s["speedup_over_fp32_reference"] = ref[0]["ms_per_step"] / r["ms_per_step"]
         eager = [x for x in same if x["path"] == "fast" and x["precision"] == r["precision"] and x["kernels"] == "eager"]

@@ -165,3 +165,90 @@ def test_fast_encoder_equals_plain_conv_stack(tol=1e-4):
     # The outer ring of the last kernel never meets data: it gets no gradient on either path.
     w = g0["encoder.cnn.6.weight"]
     assert w[:, :, 0].abs().max() == 0 and w[:, :, :, -1].abs().max() == 0
+
+
+def _gnn_outputs(layer, y, a, edge_action, alpha, kernels):
+    set_kernels(layer, kernels)
+    layer.zero_grad()
+    leaves = {"y": y, "a": a, "edge_action": edge_action, "alpha": alpha}
+    leaves = {k: v.clone().requires_grad_() for k, v in leaves.items() if v is not None}
+    out = layer(leaves["y"], leaves["a"], leaves.get("edge_action"), leaves.get("alpha"))
+    (out * torch.linspace(-1, 1, out.numel(), dtype=out.dtype).view_as(out)).sum().backward()
+    grads = {n: p.grad.clone() for n, p in layer.named_parameters()}
+    grads.update({k: v.grad for k, v in leaves.items()})
+    return out.detach(), grads
+
+
+@pytest.mark.parametrize("K", [2, 3, 6])
+@pytest.mark.parametrize("edge_actions", [False, True])
+@pytest.mark.parametrize("soft", [False, True])
+def test_factored_gnn_layer_equals_pairwise_reference_fp64(K, edge_actions, soft):
+    """The fast GNN layer (both edge Linears off the K(K-1) edges; under soft attention the value projected once
+    per sample) is the per-pair, per-slot reference: output and every gradient (parameters, slots, node and edge
+    actions, attention weights) agree to rounding in fp64."""
+    from actionbind.models.fwm import GNNLayer
+    torch.manual_seed(K)
+    layer = GNNLayer(4, 3, 2 if edge_actions else 0, K, hidden=16, edge_dim=12).double()
+    for p in layer.parameters():            # non-trivial LayerNorm affine and biases
+        torch.nn.init.normal_(p, std=0.5)
+    g = torch.Generator().manual_seed(1)
+    y = torch.randn(7, K, 4, generator=g, dtype=torch.float64)
+    a = torch.randn(*((7, 3) if soft else (7, K, 3)), generator=g, dtype=torch.float64)
+    alpha = torch.softmax(torch.randn(7, K, generator=g, dtype=torch.float64), -1) if soft else None
+    e = torch.randn(7, 2, generator=g, dtype=torch.float64) if edge_actions else None
+    o_fast, g_fast = _gnn_outputs(layer, y, a, e, alpha, "eager")
+    o_ref, g_ref = _gnn_outputs(layer, y, a, e, alpha, "reference")
+    assert (o_ref - o_fast).abs().max() < 1e-12
+    expected = {"edge.0.weight", "edge.1.weight", "edge.3.bias", "node.0.weight", "y", "a"} | ({"alpha"} if soft else set())
+    assert g_fast.keys() == g_ref.keys() and expected <= g_ref.keys()
+    for n in g_ref:
+        assert (g_ref[n] - g_fast[n]).abs().max() < 1e-11 * (1 + g_ref[n].abs().max()), n
+
+
+@pytest.mark.parametrize("binding", ["copy", "soft"])
+@pytest.mark.parametrize("per_layer", [False, True])
+def test_fast_transition_equals_reference_fp64(binding, per_layer):
+    """The transition model's positive energy (L = 2 GNN layers with edge actions, attention once or per layer)
+    and the gradients of every parameter and of z: fast path against reference in fp64 (the encoder, whose
+    latents are fp32 by design, is covered by the fp32 test above)."""
+    torch.manual_seed(0)
+    m = FactoredWorldModel(FWMConfig(binding=binding, layers=2, hidden=32, edge_dim=16, value_dim=24,
+                                     edge_actions=True, attention_per_layer=per_layer)).double()
+    g = torch.Generator().manual_seed(3)
+    z, z_next = (torch.randn(5, 6, 8, generator=g, dtype=torch.float64) for _ in range(2))
+    a = torch.rand(5, 2, generator=g, dtype=torch.float64) * 2 - 1
+    out = []
+    for kernels in ("eager", "reference"):
+        set_kernels(m, kernels)
+        m.zero_grad()
+        zz = z.clone().requires_grad_()
+        energy = m.positive_energy(zz, a, z_next, 0.5).sum()
+        energy.backward()
+        grads = {n: p.grad.clone() for n, p in m.named_parameters() if p.grad is not None}
+        out.append((energy.detach(), dict(grads, z=zz.grad)))
+    (e0, g0), (e1, g1) = out
+    assert abs(e0 - e1) < 1e-12 * (1 + abs(e1))
+    assert g0.keys() == g1.keys() and "layers.1.edge.0.weight" in g0
+    assert ("attention.value.0.weight" in g0) == (binding == "soft")
+    for n in g1:
+        assert (g0[n] - g1[n]).abs().max() < 1e-10 * (1 + g1[n].abs().max()), n
+
+
+def test_factored_edge_mlp_bf16_autocast_close_to_reference():
+    """Under bf16 autocast the fast path's sum and LayerNorm run in fp32: its output stays within bf16 rounding
+    of the pairwise reference's (2% of the output's scale)."""
+    from actionbind.models.fwm import GNNLayer
+    torch.manual_seed(0)
+    layer = GNNLayer(8, 2, 0, 6, hidden=64, edge_dim=64)
+    g = torch.Generator().manual_seed(2)
+    y, a = torch.randn(32, 6, 8, generator=g), torch.randn(32, 6, 2, generator=g)
+    outs = []
+    for kernels in ("eager", "reference"):
+        set_kernels(layer, kernels)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            outs.append(layer(y, a).float())
+    set_kernels(layer, "reference")
+    ref32 = layer(y, a)
+    scale = ref32.abs().max().item()
+    for o in outs:
+        assert (o - ref32).abs().max().item() < 0.02 * scale

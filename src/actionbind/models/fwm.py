@@ -24,10 +24,11 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from actionbind.config import FWMConfig
 from actionbind.models.bindings import BINDINGS
-from actionbind.models.layers import init_conv_xavier, mlp1
+from actionbind.models.layers import full_precision, init_conv_xavier, mlp1
 from actionbind.precision import compute_dtype
 
 
@@ -96,17 +97,58 @@ class GNNLayer(nn.Module):
         self.register_buffer("recv", torch.tensor([p[0] for p in pairs], dtype=torch.long), persistent=False)
         self.register_buffer("send", torch.tensor([p[1] for p in pairs], dtype=torch.long), persistent=False)
 
-    def forward(self, y: torch.Tensor, node_action: torch.Tensor, edge_action: torch.Tensor | None = None
-                ) -> torch.Tensor:
-        """y [B, K, Dz], node_action [B, K, An], edge_action [B, Ae] or None -> GNN_l(y, a) [B, K, Dz]."""
-        parts = [y, node_action]
+        self.kernels = "eager"
+        """``reference``: the edge MLP on every concatenated pair (see :meth:`aggregate`)."""
+
+    def forward(self, y: torch.Tensor, node_action: torch.Tensor, edge_action: torch.Tensor | None = None,
+                alpha: torch.Tensor | None = None) -> torch.Tensor:
+        """y [B, K, Dz], node_action [B, K, An], edge_action [B, Ae] or None -> GNN_l(y, a) [B, K, Dz].
+
+        With ``alpha`` [B, K] (soft attention), ``node_action`` is one value per sample [B, An] and slot k's
+        action row is ``alpha_k * value``. The fast path then projects the value once per sample through the
+        node MLP's first Linear, ``W (alpha_k v) = alpha_k (W v)``, instead of once per slot.
+        """
+        if self.kernels == "reference" or alpha is None:
+            if alpha is not None:
+                node_action = alpha[:, :, None].to(node_action.dtype) * node_action[:, None]  # [B, K, An]
+            parts = [y, node_action]
+            if self.edge is not None:
+                parts.append(self.aggregate(y, edge_action))                  # [B, K, E]
+            return self.node(torch.cat(parts, -1))                            # [B, K, Dz]
+        first, norm, act, last = self.node
+        w, Dz, An = first.weight, y.shape[-1], node_action.shape[-1]          # w [H, Dz + An (+ E)]
+        term = F.linear(node_action, w[:, Dz:Dz + An])                        # [B, H] W_a v, once per sample
+        pre = F.linear(y, w[:, :Dz], first.bias) + alpha[:, :, None].to(term.dtype) * term[:, None]  # [B, K, H]
         if self.edge is not None:
+            pre = pre + F.linear(self.aggregate(y, edge_action), w[:, Dz + An:])  # [B, K, H]
+        return last(act(norm(pre)))                                           # [B, K, Dz]
+
+    def aggregate(self, y: torch.Tensor, edge_action: torch.Tensor | None = None) -> torch.Tensor:
+        """agg [B, K, E]: the edge MLP's messages summed over senders.
+
+        With ``kernels = "reference"`` the MLP runs on every concatenated pair ``[y_i, y_j (, a)]``. The fast
+        path computes the same function with both Linears moved off the K(K-1) edges, since both are affine:
+        the first as ``W_r y_i + W_s y_j (+ W_a a) + b`` from per-slot products (one [B, K] matmul per half),
+        the last after the sum, ``sum_j (W h_ij + b) = W sum_j h_ij + (K - 1) b``. What stays per edge is the
+        broadcast add, LayerNorm and ReLU (in fp32 under autocast, receiver-major as :attr:`recv`); at K = 6 the edge MLP's matmuls shrink 5-fold (they are most of the
+        GNN's FLOPs, 4 GFLOP a forward pass per layer at batch 256).
+        """
+        B, K, Dz = y.shape
+        if self.kernels == "reference":
             e_in = torch.cat([y[:, self.recv], y[:, self.send]], -1)          # [B, K(K-1), 2Dz]
             if edge_action is not None:
                 e_in = torch.cat([e_in, edge_action[:, None].expand(-1, e_in.shape[1], -1)], -1)
             msg = self.edge(e_in)                                             # [B, K(K-1), E]
-            parts.append(msg.unflatten(1, (self.K, self.K - 1)).sum(2))       # [B, K, E] sum over senders
-        return self.node(torch.cat(parts, -1))                                # [B, K, Dz]
+            return msg.unflatten(1, (K, K - 1)).sum(2)                        # [B, K, E] sum over senders
+        first, norm, act, last = self.edge
+        w = first.weight                                                      # [H, 2Dz (+ Ae)]
+        recv = F.linear(y, w[:, :Dz], first.bias)                             # [B, K, H] receiver half + bias
+        if edge_action is not None:
+            recv = recv + F.linear(edge_action, w[:, 2 * Dz:])[:, None]       # [B, K, H] + the action's part
+        send = F.linear(y, w[:, Dz:2 * Dz])                                   # [B, K, H] sender half
+        pre = full_precision(recv)[:, :, None] + full_precision(send)[:, self.send.view(K, K - 1)]  # [B, K, K-1, H]
+        hidden = act(norm(pre)).sum(2)                                        # [B, K, H] sum over senders
+        return F.linear(hidden, last.weight, last.bias * (K - 1))             # [B, K, E]
 
 
 class FactoredWorldModel(nn.Module):
@@ -131,6 +173,8 @@ class FactoredWorldModel(nn.Module):
             for _ in range(cfg.layers))
         if cfg.xavier_init:
             init_conv_xavier(self)
+        self.kernels = "eager"
+        """``reference``: soft attention's action rows built per slot before the GNN (see :meth:`node_action`)."""
 
     def kernels_engage(self, batch: int) -> bool:
         """The factored model has no compiled kernels."""
@@ -150,15 +194,23 @@ class FactoredWorldModel(nn.Module):
         """The node nets' per-slot action rows [B, K, An] for state z [B, K, Dz] and action [B, Da]."""
         return self.binding.route(self, z, action)
 
+    def node_action(self, z: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """What :class:`GNNLayer` takes as the action: the per-slot rows :meth:`route` gives, ``(rows [B, K, An],
+        None)``; or for soft attention off the reference kernels ``(value [B, An], alpha [B, K])``, whose rows
+        the layer forms implicitly."""
+        if self.attention is None or self.kernels == "reference":
+            return self.route(z, action), None                                # [B, K, An]
+        return self.attention.value(action), self.attention_weights(z, action)  # [B, An], [B, K]
+
     def step(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """One predicted transition: z [B, K, Dz], action [B, Da] -> z' = y_L [B, K, Dz]."""
         edge_action = action if self.cfg.edge_actions else None
-        a = self.route(z, action)                                             # [B, K, An], once from z
+        a, alpha = self.node_action(z, action)                                # once from z
         y = z
         for i, layer in enumerate(self.layers):
             if i and self.cfg.attention_per_layer and self.attention is not None:
-                a = self.route(y, action)                                     # alpha from y_{l-1}
-            y = y + layer(y, a, edge_action).float()                          # [B, K, Dz] fp32 residual
+                a, alpha = self.node_action(y, action)                        # alpha from y_{l-1}
+            y = y + layer(y, a, edge_action, alpha).float()                   # [B, K, Dz] fp32 residual
         return y
 
     def rollout(self, z: torch.Tensor, actions: torch.Tensor, every: bool = False) -> torch.Tensor:
