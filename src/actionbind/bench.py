@@ -193,13 +193,22 @@ def time_interleaved(steps: dict[str, Callable[[], None]], rounds: dict[str, int
     return {k: statistics.median(v) for k, v in times.items()}
 
 
+def _cases(cfg: BenchConfig):
+    """(encoder, slots, GNN layers) of every benchmarked model: one per Atari slot count for the medium encoder,
+    one per depth for the factored model, one otherwise (whose slots and layers ``model_config`` ignores)."""
+    for enc in cfg.encoders:
+        if enc == "medium":
+            yield from ((enc, k, 1) for k in cfg.atari_slots)
+        elif enc == "fwm":
+            yield from ((enc, 5, n) for n in cfg.fwm_layers)
+        else:
+            yield enc, 5, 1
+
+
 def bench_training(cfg: BenchConfig, precision: str, device: torch.device = torch.device("cpu")) -> list[dict]:
     rows = []
     compiled = resolve_kernels(cfg.kernels, device)
-    cases = [(enc, k) for enc in cfg.encoders
-             for k in (cfg.atari_slots if enc == "medium" else cfg.fwm_layers if enc == "fwm" else (0,))]
-    for enc, k_or_l in cases:
-        slots, layers = (k_or_l, 1) if enc == "medium" else (5, k_or_l or 1)
+    for enc, slots, layers in _cases(cfg):
         B = cfg.batch if enc in ("small", "medium") else cfg.large_batch
         for binding in cfg.models:
             if enc == "fwm" and binding not in ("copy", "soft"):

@@ -199,7 +199,8 @@ def test_factored_gnn_layer_equals_pairwise_reference_fp64(K, edge_actions, soft
     o_fast, g_fast = _gnn_outputs(layer, y, a, e, alpha, "eager")
     o_ref, g_ref = _gnn_outputs(layer, y, a, e, alpha, "reference")
     assert (o_ref - o_fast).abs().max() < 1e-12
-    expected = {"edge.0.weight", "edge.1.weight", "edge.3.bias", "node.0.weight", "y", "a"} | ({"alpha"} if soft else set())
+    expected = {"edge.0.weight", "edge.1.weight", "edge.3.bias", "node.0.weight", "y", "a"}
+    expected |= {"alpha"} if soft else set()
     assert g_fast.keys() == g_ref.keys() and expected <= g_ref.keys()
     for n in g_ref:
         assert (g_ref[n] - g_fast[n]).abs().max() < 1e-11 * (1 + g_ref[n].abs().max()), n

@@ -130,8 +130,9 @@ class GNNLayer(nn.Module):
         path computes the same function with both Linears moved off the K(K-1) edges, since both are affine:
         the first as ``W_r y_i + W_s y_j (+ W_a a) + b`` from per-slot products (one [B, K] matmul per half),
         the last after the sum, ``sum_j (W h_ij + b) = W sum_j h_ij + (K - 1) b``. What stays per edge is the
-        broadcast add, LayerNorm and ReLU (in fp32 under autocast, receiver-major as :attr:`recv`); at K = 6 the edge MLP's matmuls shrink 5-fold (they are most of the
-        GNN's FLOPs, 4 GFLOP a forward pass per layer at batch 256).
+        broadcast add, LayerNorm and ReLU (in fp32 under autocast, receiver-major as :attr:`recv`). At K = 6 the
+        edge MLP's matmuls, most of the GNN's FLOPs (4 GFLOP a forward pass per layer at batch 256), shrink
+        5-fold.
         """
         B, K, Dz = y.shape
         if self.kernels == "reference":
