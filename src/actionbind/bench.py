@@ -144,10 +144,13 @@ def _batch(cfg: ModelConfig, B: int):
 
 
 def _fwm_batch(cfg: FWMConfig, B: int):
+    """Random factored states in the layout training feeds the model: channels-last views [B, K, C, n, n] of
+    [B, K, n, n, C], as :func:`actionbind.data.pickplace.datasets.factored_batch` builds them (an NCHW input
+    would add a transposing copy, about 10 ms a pass at batch 256, that training never makes)."""
     g = torch.Generator().manual_seed(0)
-    shape = (B, cfg.num_slots, cfg.in_channels, cfg.crop_size, cfg.crop_size)
-    return (torch.rand(shape, generator=g), torch.rand(B, cfg.action_dim, generator=g) * 2 - 1,
-            torch.rand(shape, generator=g), torch.randperm(B, generator=g))
+    shape = (B, cfg.num_slots, cfg.crop_size, cfg.crop_size, cfg.in_channels)
+    obs, nxt = (torch.rand(shape, generator=g).permute(0, 1, 4, 2, 3) for _ in range(2))
+    return obs, torch.rand(B, cfg.action_dim, generator=g) * 2 - 1, nxt, torch.randperm(B, generator=g)
 
 
 def train_step_closure(cfg: ModelConfig | FWMConfig, B: int, precision: str, kernels: str = "eager",

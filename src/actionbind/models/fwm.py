@@ -27,7 +27,9 @@ from torch import nn
 from torch.nn import functional as F
 
 from actionbind.config import FWMConfig
+from actionbind.models import kernels
 from actionbind.models.bindings import BINDINGS
+from actionbind.models.kernels import edge, factored
 from actionbind.models.layers import full_precision, init_conv_xavier, mlp1
 from actionbind.precision import compute_dtype
 
@@ -96,6 +98,7 @@ class GNNLayer(nn.Module):
         pairs = [(i, j) for i in range(num_slots) for j in range(num_slots) if i != j]   # receiver-major
         self.register_buffer("recv", torch.tensor([p[0] for p in pairs], dtype=torch.long), persistent=False)
         self.register_buffer("send", torch.tensor([p[1] for p in pairs], dtype=torch.long), persistent=False)
+        self.register_buffer("shift", edge.shift_senders(num_slots), persistent=False)  # compiled kernel's layout
 
         self.kernels = "eager"
         """``reference``: the edge MLP on every concatenated pair (see :meth:`aggregate`)."""
@@ -132,7 +135,8 @@ class GNNLayer(nn.Module):
         the last after the sum, ``sum_j (W h_ij + b) = W sum_j h_ij + (K - 1) b``. What stays per edge is the
         broadcast add, LayerNorm and ReLU (in fp32 under autocast, receiver-major as :attr:`recv`). At K = 6 the
         edge MLP's matmuls, most of the GNN's FLOPs (4 GFLOP a forward pass per layer at batch 256), shrink
-        5-fold.
+        5-fold. With compiled kernels, training batches run that per-edge work as
+        :class:`~actionbind.models.kernels.factored.EdgeNormSum`, which writes no edge-sized tensor forward.
         """
         B, K, Dz = y.shape
         if self.kernels == "reference":
@@ -147,8 +151,11 @@ class GNNLayer(nn.Module):
         if edge_action is not None:
             recv = recv + F.linear(edge_action, w[:, 2 * Dz:])[:, None]       # [B, K, H] + the action's part
         send = F.linear(y, w[:, Dz:2 * Dz])                                   # [B, K, H] sender half
-        pre = full_precision(recv)[:, :, None] + full_precision(send)[:, self.send.view(K, K - 1)]  # [B, K, K-1, H]
-        hidden = act(norm(pre)).sum(2)                                        # [B, K, H] sum over senders
+        if kernels.use_compiled(self.kernels, y, B * K * (K - 1), kernels.MIN_FWM_EDGES):
+            hidden = factored.edge_norm_sum(recv, send, norm, self.shift)     # [B, K, H] fp32, one fused pass
+        else:
+            pre = full_precision(recv)[:, :, None] + full_precision(send)[:, self.send.view(K, K - 1)]  # [B, K, K-1, H]
+            hidden = act(norm(pre)).sum(2)                                    # [B, K, H] sum over senders
         return F.linear(hidden, last.weight, last.bias * (K - 1))             # [B, K, E]
 
 
@@ -159,7 +166,7 @@ class FactoredWorldModel(nn.Module):
         cfg: the factored model's settings (L, Dz, K, widths, binding copy or soft).
     """
 
-    has_compiled_kernels = False
+    has_compiled_kernels = True
 
     def __init__(self, cfg: FWMConfig):
         super().__init__()
@@ -178,8 +185,9 @@ class FactoredWorldModel(nn.Module):
         """``reference``: soft attention's action rows built per slot before the GNN (see :meth:`node_action`)."""
 
     def kernels_engage(self, batch: int) -> bool:
-        """The factored model has no compiled kernels."""
-        return False
+        """Whether a training batch of this size reaches the compiled edge kernel's size threshold."""
+        K = self.cfg.num_slots
+        return K > 1 and batch * K * (K - 1) >= kernels.MIN_FWM_EDGES
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
         """Factored states float [B, K, 14, 18, 18] -> latents [B, K, Dz] fp32 (also under autocast)."""

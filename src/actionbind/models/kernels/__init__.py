@@ -8,7 +8,8 @@ Every module with a fast path carries a ``kernels`` attribute, set for a whole m
 * ``compiled``: the fast paths with their elementwise work fused into kernels that ``torch.compile``
   (Inductor) generates for large CPU training batches (:mod:`.edge`: the edge MLP and the patch gather;
   :mod:`.mlp`: the hidden blocks of the object, node and key MLPs; :mod:`.batchnorm`: the medium and large
-  encoders' BatchNorm + activation pairs). Smaller inputs, inference and CUDA stay eager.
+  encoders' BatchNorm + activation pairs; :mod:`.factored`: the factored model's per-edge LayerNorm, ReLU and
+  sum over senders). Smaller inputs, inference and CUDA stay eager.
 
 Compilation needs a C++ compiler: :func:`resolve_kernels` probes once and falls back to eager kernels where
 it fails. Shapes are static, so each new batch shape compiles once (cached on disk by Inductor).
@@ -26,6 +27,8 @@ from actionbind.errors import ActionbindError
 KERNELS = ("reference", "eager", "compiled")
 MIN_EDGES = 8192
 """Batches with fewer edges (B * K * (K - 1)) stay eager: little to gain, and every new shape compiles."""
+MIN_FWM_EDGES = 2048
+"""Factored-model batches with fewer edges (B * K * (K - 1)) run the per-edge work eagerly."""
 MIN_MLP_ROWS = 2048
 """Smaller inputs run the MLP blocks of :mod:`.mlp` eagerly."""
 MIN_PATCH_BATCH = 256

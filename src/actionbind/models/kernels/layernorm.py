@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import torch
 
+from actionbind.models.layers import full_precision
+
 
 def ln_stats(uf: torch.Tensor, eps: float) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-row mean and 1/std [..., 1] of fp32 rows [..., H] (LayerNorm's biased variance)."""
@@ -14,8 +16,9 @@ def ln_stats(uf: torch.Tensor, eps: float) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def xhat_mask(u: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor):
-    """Normalised rows xhat (fp32) and where the ReLU after the LayerNorm lets the gradient through."""
-    xhat = (u.float() - mean) * rstd
+    """Normalised rows xhat (fp32, fp64 for fp64 rows) and where the ReLU after the LayerNorm lets the gradient
+    through."""
+    xhat = (full_precision(u) - mean) * rstd
     return xhat, xhat * gamma + beta > 0
 
 
