@@ -167,6 +167,19 @@ def test_fast_encoder_equals_plain_conv_stack(tol=1e-4):
     assert w[:, :, 0].abs().max() == 0 and w[:, :, :, -1].abs().max() == 0
 
 
+@pytest.mark.parametrize("autocast", [False, True])
+def test_fast_encoder_takes_the_training_layout_and_nchw_alike(autocast):
+    """The channels-last view training builds (:func:`factored_batch`) and the same values in NCHW give the same
+    latents, under autocast too."""
+    m = make("copy").train()
+    obs, _ = inputs(B=3)
+    view = obs.permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)    # [B, K, C, n, n] over [B, K, n, n, C]
+    assert torch.equal(view, obs) and not view.is_contiguous()
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+        z_nchw, z_view = m.encode(obs), m.encode(view)
+    torch.testing.assert_close(z_view, z_nchw, rtol=1e-5, atol=1e-5)
+
+
 def _gnn_outputs(layer, y, a, edge_action, alpha, kernels):
     set_kernels(layer, kernels)
     layer.zero_grad()

@@ -66,7 +66,10 @@ class ObjectEncoder(nn.Module):
         if self.kernels == "reference":
             h = self.cnn(x)                                     # [B*K, 64, 1, 1]
         else:
-            h = self.cnn[:-1](x.to(compute_dtype(x), memory_format=torch.channels_last))  # [B*K, 64, 3, 3]
+            # cast, then channels-last: a no-op for training's channels-last input, where a cast with
+            # memory_format= took 4 ms instead of 0.6 at batch 256 (and 13 ms instead of 5 from NCHW)
+            x = x.to(compute_dtype(x)).contiguous(memory_format=torch.channels_last)
+            h = self.cnn[:-1](x)                                # [B*K, 64, 3, 3]
             k, pad = last.kernel_size[0], last.padding[0]
             if h.shape[-2:] == (k - 2 * pad, k - 2 * pad):   # one output pixel
                 w = last.weight[:, :, pad:k - pad, pad:k - pad]  # [64, 64, 3, 3] the taps that see data
