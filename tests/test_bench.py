@@ -1,5 +1,6 @@
 """The benchmark's building blocks (the end-to-end run is the CLI smoke test in test_cli.py)."""
 
+import numpy as np
 import pytest
 import torch
 
@@ -86,3 +87,19 @@ def test_fwm_rows_per_depth_pair_with_their_own_reference():
     by = {(r["layers"], r["path"]): r["flops_per_step"] for r in rows}
     assert by[(2, "fast")] > by[(1, "fast")] and by[(2, "reference")] > by[(2, "fast")]
     assert sorted(s["layers"] for s in speedups(rows)) == [1, 2]
+
+
+def test_fwm_batch_has_the_training_layout():
+    """The bench feeds the factored model channels-last views, as ``factored_batch`` builds them in training."""
+    from actionbind.bench import _fwm_batch
+    from actionbind.config import FWMConfig
+    from actionbind.data.pickplace.datasets import factored_batch
+    from actionbind.envs.pickplace.observe import coord_table
+
+    cfg = FWMConfig()
+    obs, a, nxt, perm = _fwm_batch(cfg, 3)
+    crops = torch.zeros(3, 6, 2, 3, 18, 18, dtype=torch.uint8)
+    boxes = torch.tensor([0, 18, 0, 18]).expand(3, 6, 2, 4)
+    train = factored_batch(crops, boxes, torch.zeros(3, 6, dtype=torch.bool), torch.from_numpy(np.array(coord_table())))
+    assert obs.shape == nxt.shape == train.shape and a.shape == (3, cfg.action_dim) and sorted(perm) == [0, 1, 2]
+    assert obs.stride() == nxt.stride() == train.stride()
