@@ -32,7 +32,8 @@ from __future__ import annotations
 import torch
 
 from actionbind.models.kernels import compiled
-from actionbind.models.kernels.layernorm import ln_input_grad, ln_stats, xhat_mask
+from actionbind.models.kernels.layernorm import (ln_input_grad, ln_relu_bias_grad_parts, ln_relu_weight_grad_parts,
+                                                 ln_stats, recv_send_sums, xhat_mask)
 
 
 # -- the kernels (plain functions: torch.compile fuses each into one or two loops) ------------------
@@ -54,17 +55,14 @@ def _ln_weight_grad_parts(g: torch.Tensor, u: torch.Tensor, b2: torch.Tensor, me
                           gamma: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
     """Per-sample part [B, H] fp32 of the LayerNorm weight's gradient: sum over senders and slots of
     g * [LN(u + b2) > 0] * xhat, for the incoming gradient g [B, K, H]."""
-    xhat, mask = xhat_mask(u.float() + b2, mean, rstd, gamma, beta)
-    return (torch.where(mask, xhat, 0.0).sum(1) * g.float()).sum(1)
+    return ln_relu_weight_grad_parts(u.float() + b2, mean, rstd, gamma, beta, g)
 
 
 def _ln_bias_grad_parts(g: torch.Tensor, u: torch.Tensor, b2: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor,
                         gamma: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
     """Per-sample part [B, H] fp32 of the LayerNorm bias's gradient: sum over senders and slots of
-    g * [LN(u + b2) > 0]. (A kernel of its own: Inductor's CPU code for two such sums in one kernel was ~50x
-    slower here.)"""
-    _, mask = xhat_mask(u.float() + b2, mean, rstd, gamma, beta)
-    return (torch.where(mask, 1.0, 0.0).sum(1) * g.float()).sum(1)
+    g * [LN(u + b2) > 0]."""
+    return ln_relu_bias_grad_parts(u.float() + b2, mean, rstd, gamma, beta, g)
 
 
 def _norm_backward(g: torch.Tensor, u: torch.Tensor, b2: torch.Tensor, mean: torch.Tensor, rstd: torch.Tensor,
@@ -77,10 +75,7 @@ def _norm_backward(g: torch.Tensor, u: torch.Tensor, b2: torch.Tensor, mean: tor
 
 def _pairs_backward(dh1: torch.Tensor, h1: torch.Tensor):
     """dh1, h1 [B, S, K, H] -> gradients of P and Q [B, K, H] fp32 (receiver and sender sums)."""
-    d = torch.where(h1 > 0, dh1.float(), 0.0)                  # [B, S, K, H]
-    dP = d.sum(1)                                               # [B, K, H]
-    dQ = sum(torch.roll(d[:, s], s + 1, 1) for s in range(d.shape[1]))  # [B, K, H] sender (i+s+1)%K
-    return dP, dQ
+    return recv_send_sums(torch.where(h1 > 0, dh1.float(), 0.0))   # [B, K, H] each
 
 
 def _patches(obs: torch.Tensor, k: int, dtype: torch.dtype) -> torch.Tensor:

@@ -28,7 +28,8 @@ from __future__ import annotations
 import torch
 
 from actionbind.models.kernels import compiled
-from actionbind.models.kernels.layernorm import ln_input_grad, ln_stats, xhat_mask
+from actionbind.models.kernels.layernorm import (ln_input_grad, ln_relu_bias_grad_parts, ln_relu_weight_grad_parts,
+                                                 ln_stats, recv_send_sums, xhat_mask)
 from actionbind.models.layers import full_precision
 
 
@@ -49,14 +50,12 @@ def _forward(R: torch.Tensor, S: torch.Tensor, send: torch.Tensor, gamma: torch.
 
 def _gamma_parts(g, R, S, send, mean, rstd, gamma, beta) -> torch.Tensor:
     """Per-sample part [B, H] fp32 of the LayerNorm weight's gradient: sum over edges of g_i * mask * xhat."""
-    xhat, mask = xhat_mask(_pre(R, S, send), mean, rstd, gamma, beta)
-    return (torch.where(mask, xhat, 0.0).sum(1) * full_precision(g)).sum(1)
+    return ln_relu_weight_grad_parts(_pre(R, S, send), mean, rstd, gamma, beta, g)
 
 
 def _beta_parts(g, R, S, send, mean, rstd, gamma, beta) -> torch.Tensor:
     """Per-sample part [B, H] fp32 of the LayerNorm bias's gradient: sum over edges of g_i * mask."""
-    _, mask = xhat_mask(_pre(R, S, send), mean, rstd, gamma, beta)
-    return (torch.where(mask, 1.0, 0.0).sum(1) * full_precision(g)).sum(1)
+    return ln_relu_bias_grad_parts(_pre(R, S, send), mean, rstd, gamma, beta, g)
 
 
 def _pre_grad(g, R, S, send, mean, rstd, gamma, beta) -> torch.Tensor:
@@ -67,8 +66,7 @@ def _pre_grad(g, R, S, send, mean, rstd, gamma, beta) -> torch.Tensor:
 
 def _sums(d: torch.Tensor, r_dtype: torch.dtype, s_dtype: torch.dtype):
     """d [B, S, K, H] -> gradients of R (sum over senders) and S (sender (i + s + 1) % K: rolled slices)."""
-    dR = d.sum(1)                                                        # [B, K, H]
-    dS = sum(torch.roll(d[:, s], s + 1, 1) for s in range(d.shape[1]))  # [B, K, H]
+    dR, dS = recv_send_sums(d)                                           # [B, K, H] each
     return dR.to(r_dtype), dS.to(s_dtype)
 
 
