@@ -1,4 +1,5 @@
-"""Where the Cubes (large) and Atari (medium) training steps' time goes, against this machine's bounds.
+"""Where the Cubes (large), Atari (medium) and pick-and-place (fwm) training steps' time goes, against this
+machine's bounds.
 
 For one encoder at its training batch, the script times on the CPU, channels-last (the fast path's layout), in
 fp32 or under bf16 autocast as training runs it (``--precision bf16``: convolutions in bf16, and so BatchNorm
@@ -13,10 +14,15 @@ the whole CNN are also timed with the fused BatchNorm + activation kernels (``mo
 training with compiled kernels runs them, and the step with compiled kernels beside the eager one.
 The lower bound printed at the end is: every convolution
 at the matmul peak plus the fused BatchNorm + activation traffic at the copy bandwidth, times the two encoder
-passes of a step (o_t and o_t+1 are encoded separately), against the measured CNN time and step time.
-Run from the repository root:
+passes of a step (o_t and o_t+1 are encoded separately), against the measured CNN time and step time; and
+the step's compute floor, all its FLOPs at the matmul peak.
 
-    python benchmarks/conv_bound.py [--encoder large|medium] [--precision fp32|bf16] [--batch N] [--reps 3]
+``--encoder fwm`` times the factored model's per-object CNN (its two 5 x 5 / 2 convolutions on the B * K crops
+of 18 x 18; the third, a matmul in the fast path, is left to the step) and its training step (copy binding,
+K = 6, one GNN layer, batch 256; ``--binding soft`` and ``--layers L`` for the others). Its BatchNorm pairs run
+eager in training, so no fused pairs are timed for it. Run from the repository root:
+
+    python benchmarks/conv_bound.py [--encoder large|medium|fwm] [--precision fp32|bf16] [--batch N] [--reps 3]
 
 A measurement script, not a test: the numbers depend on the machine and on what else runs on it.
 """
@@ -31,6 +37,7 @@ from torch import nn
 from actionbind.bench import matmul_peak, model_config, time_interleaved, train_step_closure
 from actionbind.models import kernels
 from actionbind.models.encoders import Encoder
+from actionbind.models.fwm import ObjectEncoder
 from actionbind.models.kernels import batchnorm
 from actionbind.precision import autocast, tune_cpu_allocator
 
@@ -38,8 +45,9 @@ from actionbind.precision import autocast, tune_cpu_allocator
 EAGER_PASSES = 13   # BN: stats 1, normalise 2; act: 2; act backward: 3; BN backward: reduce 2, input grad 3
 FUSED_PASSES = 8    # forward: stats 1, normalise + act 2; backward: reduce 2 (grad, x), input grad 3
 CPU = torch.device("cpu")
-STEPS = {"large": ("hard", 5, 256), "medium": ("copy", 3, 1024)}
-"""The training step timed for each encoder: binding, slots, batch (Cubes hard attention; Atari C-SWM, Pong)."""
+STEPS = {"large": ("hard", 5, 256), "medium": ("copy", 3, 1024), "fwm": ("copy", 6, 256)}
+"""The training step timed for each encoder: binding, slots, batch (Cubes hard attention; Atari C-SWM, Pong;
+the factored model without attention)."""
 
 
 def timed(fn, reps: int) -> float:
@@ -130,27 +138,39 @@ def conv_rows(cnn: nn.Sequential, x: torch.Tensor, reps: int, precision: str = "
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--encoder", choices=("large", "medium"), default="large")
+    ap.add_argument("--encoder", choices=("large", "medium", "fwm"), default="large")
     ap.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
                     help="bf16: under autocast, as training on an AMX / AVX512-BF16 CPU runs it")
-    ap.add_argument("--batch", type=int, default=0, help="0: the training batch (large 256, medium 1024)")
+    ap.add_argument("--batch", type=int, default=0, help="0: the training batch (large 256, medium 1024, fwm 256)")
+    ap.add_argument("--binding", choices=("copy", "soft", "hard"), default="",
+                    help="the step's binding instead of the encoder's default (fwm: copy or soft)")
+    ap.add_argument("--layers", type=int, default=1, help="fwm: GNN layers of the timed step")
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--no-step", action="store_true", help="skip timing the whole training step")
     args = ap.parse_args()
     tune_cpu_allocator()
     binding, slots, batch = STEPS[args.encoder]
     B = args.batch or batch
-    cfg = model_config(args.encoder, binding, slots)
+    factored = args.encoder == "fwm"
+    cfg = model_config(args.encoder, args.binding or binding, slots, args.layers)
     torch.manual_seed(0)
-    enc = Encoder(args.encoder, cfg.in_channels, 50, cfg.num_slots, cfg.embed_dim)
-    cnn = enc.cnn.to(memory_format=torch.channels_last)       # object_extractor's CNN
-    fused = kernels.compiled_kernels_available()
-    frames = torch.rand(B, cfg.in_channels, 50, 50).contiguous(memory_format=torch.channels_last)
+    compiled = kernels.compiled_kernels_available()
+    if factored:   # the per-object CNN up to its last conv, on B * K crops
+        cnn = ObjectEncoder(cfg.in_channels, cfg.embed_dim, cfg.hidden).cnn[:-1].to(memory_format=torch.channels_last)
+        frames = torch.rand(B * cfg.num_slots, cfg.in_channels, cfg.crop_size, cfg.crop_size)
+        fused = False                                         # its BatchNorm pairs run eager
+    else:
+        enc = Encoder(args.encoder, cfg.in_channels, 50, cfg.num_slots, cfg.embed_dim)
+        cnn = enc.cnn                                         # object_extractor's CNN
+        frames = torch.rand(B, cfg.in_channels, 50, 50)
+        fused = compiled
+    cnn = cnn.to(memory_format=torch.channels_last)
+    frames = frames.contiguous(memory_format=torch.channels_last)
 
     prec = args.precision
     peak = matmul_peak(torch.float32 if prec == "fp32" else torch.bfloat16)
     bw = copy_bandwidth()
-    print(f"{args.encoder} encoder, batch {B}, {prec} channels-last, {torch.get_num_threads()} threads; "
+    print(f"{args.encoder} encoder, {'crops' if factored else 'batch'} {len(frames)}, {prec} channels-last, {torch.get_num_threads()} threads; "
           f"matmul peak {peak / 1e9:.0f} GFLOP/s, copy bandwidth {bw / 1e9:.1f} GB/s (read + write)")
     convs, pairs = conv_rows(cnn, frames, args.reps, prec, fused)
     for c in convs:
@@ -182,15 +202,16 @@ def main() -> None:
         print(f"CNN forward + backward with the fused pairs: {1e3 * times['fused']:.0f} ms, "
               f"{times['fused'] / bound_s:.1f}x the bound")
     if not args.no_step:
-        modes = ("eager", "compiled") if fused else ("eager",)
+        modes = ("eager", "compiled") if compiled else ("eager",)
         steps = {m: train_step_closure(cfg, B, prec, m) for m in modes}
         step_s = time_interleaved({m: s[0] for m, s in steps.items()}, {m: args.reps for m in modes})
         for m in modes:
-            flop, cnn_m = steps[m][1], times["fused" if m == "compiled" else "eager"]
-            print(f"training step ({cfg.binding}, K = {cfg.num_slots}, {m} kernels): {1e3 * step_s[m]:.0f} ms, "
-                  f"{flop / 1e9:.0f} GFLOP ({flop / step_s[m] / peak:.0%} of peak); two CNN passes "
-                  f"{1e3 * 2 * cnn_m:.0f} ms ({2 * cnn_m / step_s[m]:.0%} of it), "
-                  f"their bound {1e3 * 2 * bound_s:.0f} ms")
+            flop, cnn_m = steps[m][1], times["fused" if m == "compiled" and fused else "eager"]
+            depth = f", L = {cfg.layers}" if factored else ""
+            print(f"training step ({cfg.binding}, K = {cfg.num_slots}{depth}, batch {B}, {m} kernels): "
+                  f"{1e3 * step_s[m]:.0f} ms, {flop / 1e9:.1f} GFLOP ({flop / step_s[m] / peak:.0%} of peak; compute "
+                  f"floor {1e3 * flop / peak:.0f} ms); two CNN passes {1e3 * 2 * cnn_m:.0f} ms "
+                  f"({2 * cnn_m / step_s[m]:.0%} of it), their bound {1e3 * 2 * bound_s:.0f} ms")
 
 
 if __name__ == "__main__":
