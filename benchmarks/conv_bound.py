@@ -156,7 +156,7 @@ def main() -> None:
     torch.manual_seed(0)
     compiled = kernels.compiled_kernels_available()
     if factored:   # the per-object CNN up to its last conv, on B * K crops
-        cnn = ObjectEncoder(cfg.in_channels, cfg.embed_dim, cfg.hidden).cnn[:-1].to(memory_format=torch.channels_last)
+        cnn = ObjectEncoder(cfg.in_channels, cfg.embed_dim, cfg.hidden).cnn[:-1]
         frames = torch.rand(B * cfg.num_slots, cfg.in_channels, cfg.crop_size, cfg.crop_size)
         fused = False                                         # its BatchNorm pairs run eager
     else:
@@ -170,7 +170,8 @@ def main() -> None:
     prec = args.precision
     peak = matmul_peak(torch.float32 if prec == "fp32" else torch.bfloat16)
     bw = copy_bandwidth()
-    print(f"{args.encoder} encoder, {'crops' if factored else 'batch'} {len(frames)}, {prec} channels-last, {torch.get_num_threads()} threads; "
+    rows = "crops" if factored else "batch"
+    print(f"{args.encoder} encoder, {rows} {len(frames)}, {prec} channels-last, {torch.get_num_threads()} threads; "
           f"matmul peak {peak / 1e9:.0f} GFLOP/s, copy bandwidth {bw / 1e9:.1f} GB/s (read + write)")
     convs, pairs = conv_rows(cnn, frames, args.reps, prec, fused)
     for c in convs:

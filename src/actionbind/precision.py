@@ -3,7 +3,8 @@
 ``auto`` picks bf16 autocast on CPUs with AMX or AVX512-BF16 (measured here: ~6x the fp32 matmul rate),
 bf16 AMP on CUDA GPUs that support it (fp16 with a gradient scaler otherwise), and fp32 elsewhere. Only the
 matmuls and convolutions run in reduced precision: slot embeddings, GNN outputs, attention weights, energies
-and the loss stay fp32 (the models cast at those points), which a measured caution requires (docs/performance.md; docs/protocol.md §C8).
+and the loss stay fp32 (the models cast at those points), which a measured caution requires
+(docs/performance.md; docs/protocol.md §C8).
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """LayerNorm pieces shared by the compiled kernels (:mod:`.edge`, :mod:`.mlp`, :mod:`.factored`): statistics, the
 normalised rows with the mask of the ReLU that follows, the input gradient, and for edge rows summed over senders
-the parameter gradients' per-sample parts and the receiver and sender sums. Statistics run in fp32 whatever the compute dtype.
+the parameter gradients' per-sample parts and the receiver and sender sums. Statistics run in fp32 whatever the
+compute dtype.
 """
 
 from __future__ import annotations
