@@ -84,6 +84,7 @@ def test_pong_collect_train_eval(tmp_path):
 def test_demo_smoke(tmp_path):
     p = run("demo", "--workdir", "d", "--train-episodes", "3", "--eval-episodes", "20", "--epochs", "1", cwd=tmp_path)
     assert "shapes-hard-demo (demo)" in p.stdout and "shapes-hard (paper, 20 seeds)" in p.stdout and "98.7" in p.stdout
+    assert "into a slot that tracks that object" in p.stdout
     assert "moved object's slot" in p.stdout                       # binding accuracy of the hard model
 
 

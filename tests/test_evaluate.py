@@ -41,6 +41,9 @@ def test_binding_accuracy_matches_the_model_directly(hard_run, shapes_data):
     chosen = alpha.argmax(-1).numpy()                                        # [E, T]
     expect = (chosen == slot_of_object[ep.actions // 4]).mean()
     assert res["binding"]["accuracy"] == pytest.approx(expect, abs=1e-12)
+    r2 = np.asarray(res["slot_fit"]["r2_assigned"])[ep.actions // 4]        # [E, T] fit of the moved object
+    tracked = ((chosen == slot_of_object[ep.actions // 4]) & (r2 >= 0.5)).mean()
+    assert res["binding"]["tracked_accuracy"] == pytest.approx(tracked, abs=1e-12)
     assert np.asarray(res["binding"]["confusion"]).sum() == E * (T1 - 1)
     assert len(res["sample"]["z"]) == min(256, E * T1)
 

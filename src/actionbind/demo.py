@@ -80,6 +80,7 @@ def run_demo(cfg: DemoConfig) -> dict:
         if res.get("binding"):
             b = res["binding"]
             print(f"{name}: the attention's argmax is the moved object's slot in {100 * b['accuracy']:.1f}% of the "
-                  f"eval transitions (mean weight on it {b['mean_weight']:.2f})")
+                  f"eval transitions (mean weight on it {b['mean_weight']:.2f}; {100 * b['tracked_accuracy']:.1f}% "
+                  "into a slot that tracks that object)")
     print(f"\ntotal {time.perf_counter() - t0:.0f} s; runs in {work / 'runs'}")
     return rows

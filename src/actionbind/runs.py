@@ -276,7 +276,7 @@ def flat_metrics(evaluation: dict) -> dict[str, float]:
     for key in ("slot_correlation",):
         if key in evaluation:
             out[f"eval/{key}"] = float(evaluation[key])
-    for k in ("accuracy", "mean_weight"):
+    for k in ("accuracy", "mean_weight", "tracked_accuracy"):
         if k in evaluation.get("binding", {}):
             out[f"eval/binding_{k}"] = float(evaluation["binding"][k])
     for task, res in {**evaluation.get("tasks", {}), **({"zero_shot": evaluation["zero_shot"]}

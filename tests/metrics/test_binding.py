@@ -5,7 +5,7 @@ import itertools
 import numpy as np
 import pytest
 
-from actionbind.metrics.binding import assign_slots, binding_accuracy, slot_object_fit
+from actionbind.metrics.binding import TRACKED_R2, assign_slots, binding_accuracy, slot_object_fit, tracked_accuracy
 
 
 def test_fit_recovers_a_permuted_affine_encoding(rng):
@@ -84,3 +84,36 @@ def test_binding_accuracy_matches_a_loop(rng):
 def test_binding_accuracy_rejects_unknown_objects(acted):
     with pytest.raises(ValueError, match="acted_object"):
         binding_accuracy(np.ones((1, 3)) / 3, acted, np.array([0, 1, 2]))
+
+
+def test_tracked_accuracy_drops_moves_into_a_slot_that_tracks_nothing():
+    # Three objects; object 1's slot (2) fits nothing, so its moves count as bound but not as tracked.
+    slot_of_object = np.array([0, 2, 1])
+    r2_assigned = np.array([0.99, 0.001, 0.97])
+    confusion = np.array([[5, 0, 1],                     # object 0: 5 into its slot 0
+                          [0, 1, 4],                     # object 1: 4 into slot 2 (untracked)
+                          [2, 3, 0]])                    # object 2: 3 into its slot 1
+    assert tracked_accuracy(confusion, slot_of_object, r2_assigned) == pytest.approx(8 / 16)
+    assert tracked_accuracy(confusion, slot_of_object, r2_assigned, min_r2=0.0) == pytest.approx(12 / 16)
+    assert tracked_accuracy(confusion, slot_of_object, [0.99, np.nan, 0.97], min_r2=-1.0) == pytest.approx(8 / 16)
+    assert tracked_accuracy(confusion, slot_of_object, [TRACKED_R2] * 3) == pytest.approx(12 / 16)   # >= counts
+
+
+def test_tracked_accuracy_matches_a_loop_over_transitions(rng):
+    for _ in range(10):
+        K, J, N = 5, int(rng.integers(1, 6)), 200
+        alpha = rng.dirichlet(np.ones(K), size=N)
+        acted = rng.integers(0, J, N)
+        slot_of_object = rng.permutation(K)[:J]
+        r2 = rng.uniform(0, 1, J)
+        res = binding_accuracy(alpha, acted, slot_of_object)
+        want = np.mean([int(np.argmax(a) == slot_of_object[o] and r2[o] >= 0.5) for a, o in zip(alpha, acted)])
+        assert tracked_accuracy(res["confusion"], slot_of_object, r2, 0.5) == pytest.approx(want)
+        assert tracked_accuracy(res["confusion"], slot_of_object, np.ones(J)) == pytest.approx(res["accuracy"])
+
+
+def test_tracked_accuracy_rejects_mismatched_shapes():
+    with pytest.raises(ValueError, match="r2_assigned"):
+        tracked_accuracy(np.ones((3, 3), int), [0, 1, 2], [1.0, 1.0])
+    with pytest.raises(ValueError, match="at least one"):
+        tracked_accuracy(np.zeros((2, 2), int), [0, 1], [1.0, 1.0])

@@ -71,6 +71,7 @@ def test_report_writes_tables_figures_and_readme(tmp_path):
     out = report.write_report([str(store)], str(tmp_path / "docs/results.md"), str(readme))
     text = out.read_text()
     assert "## Table 1" in text and "## Binding accuracy" in text and "92.5 ± 3.5" in text
+    assert "bound and tracked, R² ≥ 0.5" in text and "0: 90.0 / 12.5, 1: 95.0 / 12.5" in text   # from the confusion
     for name in ("loss-shapes-hard", "loss-shapes-cswm", "slots-shapes-hard", "attention-shapes-hard"):
         assert (tmp_path / "docs/results" / f"{name}.png").stat().st_size > 1000
         assert f"results/{name}.png" in text

@@ -23,7 +23,7 @@ from actionbind.data.checks import check_data
 from actionbind.data.datasets import PathSet, check_fits
 from actionbind.data.hdf5 import load_episodes
 from actionbind.errors import ActionbindError
-from actionbind.metrics.binding import assign_slots, binding_accuracy, slot_object_fit
+from actionbind.metrics.binding import assign_slots, binding_accuracy, slot_object_fit, tracked_accuracy
 from actionbind.metrics.correlation import slot_correlation
 from actionbind.metrics.ranking import duplicate_pairs, positive_ranks, ranking_metrics
 from actionbind.models.world_model import WorldModel
@@ -148,7 +148,8 @@ def slot_binding(model: WorldModel, z_all: torch.Tensor, actions: torch.Tensor, 
     ``slot_fit``: per slot, the object it is assigned to (one-to-one, by the R^2 of a linear fit of the
     object's position from the slot over every eval frame) and that R^2. ``binding``: over every eval
     transition, the fraction whose attention argmax is the acted-on object's slot (grid worlds: object
-    ``a // 4``), the mean weight on it, and the confusion matrix. ``sample``: embeddings and positions of a
+    ``a // 4``), the mean weight on it, the confusion matrix, and ``tracked_accuracy`` (the same fraction,
+    counting only slots that also track their object). ``sample``: embeddings and positions of a
     fixed random subset of frames, for the report's figures."""
     E, T1, K, D = z_all.shape
     z = z_all.reshape(E * T1, K, D).numpy()                            # [M, K, D]
@@ -173,5 +174,7 @@ def slot_binding(model: WorldModel, z_all: torch.Tensor, actions: torch.Tensor, 
                 alpha[s:s + batch, t] = w.float().cpu()                # [b, K]
         acted = (raw_actions // 4).reshape(-1)                         # [E*T] grid worlds: object a // 4
         if acted.max() < J:
-            out["binding"] = binding_accuracy(alpha.reshape(-1, K).numpy(), acted, slot_of_object)
+            b = binding_accuracy(alpha.reshape(-1, K).numpy(), acted, slot_of_object)
+            b["tracked_accuracy"] = tracked_accuracy(b["confusion"], slot_of_object, fit["r2_assigned"])
+            out["binding"] = b
     return out

@@ -9,6 +9,10 @@ steps, each a pure function on arrays:
    assignments, so exact for the few slots of these models).
 3. :func:`binding_accuracy`: over transitions, the fraction whose attention argmax (first index on ties, as
    the hard model's inference) is the slot assigned to the acted-on object, and the mean weight on that slot.
+
+The assignment is one-to-one, so a slot that tracks nothing still goes to some object, and a move of that
+object into that slot counts as bound. :func:`tracked_accuracy` is the stricter count from the same confusion
+matrix: a move counts only when its slot also tracks the object (R^2 of the fit >= ``TRACKED_R2``).
 """
 
 from __future__ import annotations
@@ -16,6 +20,11 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+
+TRACKED_R2 = 0.5
+"""Fit quality above which a slot counts as tracking its assigned object in :func:`tracked_accuracy` (the slot
+explains at least half the variance of the object's position; trained slots sit near 1, slots that track
+nothing near 0)."""
 
 MAX_EXHAUSTIVE = 9
 """Largest number of slots the exhaustive assignment search accepts (9! = 362880 assignments)."""
@@ -84,3 +93,23 @@ def binding_accuracy(alpha: np.ndarray, acted_object: np.ndarray, slot_of_object
     return {"accuracy": float((chosen == target).mean()),
             "mean_weight": float(alpha[np.arange(N), target].mean()),
             "confusion": confusion.tolist()}
+
+
+def tracked_accuracy(confusion, slot_of_object, r2_assigned, min_r2: float = TRACKED_R2) -> float:
+    """Fraction of transitions bound to the acted-on object's slot *and* that slot tracks the object:
+    confusion [J, K] (from :func:`binding_accuracy`), slot_of_object int [J], r2_assigned [J] (the fit of each
+    object in its slot; NaN counts as untracked) -> the sum of confusion[j, slot_of_object[j]] over objects j
+    with r2_assigned[j] >= min_r2, over all transitions. Works on the stored fields of a result record."""
+    confusion = np.asarray(confusion, dtype=np.int64)
+    slot_of_object = np.asarray(slot_of_object, dtype=np.int64)
+    r2 = np.asarray(r2_assigned, dtype=np.float64)
+    J = len(slot_of_object)
+    if confusion.ndim != 2 or confusion.shape[0] != J or r2.shape != (J,):
+        raise ValueError(f"expected confusion [J, K], slot_of_object [J] and r2_assigned [J], got "
+                         f"{confusion.shape}, {slot_of_object.shape} and {r2.shape}")
+    total = confusion.sum()
+    if total == 0:
+        raise ValueError("tracked accuracy needs at least one transition")
+    hits = confusion[np.arange(J), slot_of_object]               # [J] moves that land in the object's slot
+    tracked = np.nan_to_num(r2, nan=-np.inf) >= min_r2           # [J]
+    return float(hits[tracked].sum() / total)

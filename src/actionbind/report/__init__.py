@@ -21,6 +21,7 @@ from typing import Sequence
 
 from actionbind import runs
 from actionbind.errors import ActionbindError
+from actionbind.metrics.binding import TRACKED_R2
 from actionbind.report.figures import plot_attention, plot_fig1, plot_fit, plot_losses, plot_slots
 from actionbind.report.tables import (binding_markdown, fig1_markdown, fig1_points, group, per_seed_markdown,
                                       table1_markdown, hours)
@@ -56,7 +57,9 @@ def build_report(records: list[dict], figures: Path, link_base: str) -> str:
         out += ["## Binding accuracy", "",
                 "Each slot is assigned to the object whose position it fits best (one-to-one, R² of a linear fit "
                 "over every eval frame); binding accuracy is the fraction of eval transitions whose attention "
-                "argmax is the acted-on object's slot.", "", b, ""]
+                "argmax is the acted-on object's slot. The assignment gives every object a slot, even one that "
+                f"tracks nothing; *bound and tracked* counts a transition only when the slot also fits its "
+                f"object with R² ≥ {TRACKED_R2:g}.", "", b, ""]
     pts = fig1_points(rows)
     if pts:
         plot_fig1(pts, figures / "fig1.png")

@@ -10,6 +10,7 @@ from typing import Sequence
 import numpy as np
 
 from actionbind import presets
+from actionbind.metrics.binding import TRACKED_R2, tracked_accuracy
 from actionbind.presets import PAPER_FIG1
 
 RESOLUTION = {"slot_correlation": 0.005}
@@ -186,20 +187,34 @@ def per_seed_markdown(rows: dict[str, list[dict]]) -> str:
     return "\n".join(lines)
 
 
+def record_tracked_accuracy(binding: dict, fit: dict | None) -> float:
+    """A record's tracked binding accuracy: stored by newer evaluations, recomputed from the stored confusion
+    matrix and slot fit for older records; NaN without a slot fit."""
+    if "tracked_accuracy" in binding:
+        return float(binding["tracked_accuracy"])
+    if not fit:
+        return float("nan")
+    return tracked_accuracy(binding["confusion"], fit["slot_of_object"], fit["r2_assigned"])
+
+
 def binding_markdown(rows: dict[str, list[dict]]) -> str:
-    head = ["row", "seeds", "binding accuracy (%)", "mean weight on the moved object's slot", "per seed (%)",
+    head = ["row", "seeds", "binding accuracy (%)", f"bound and tracked, R² ≥ {TRACKED_R2:g} (%)",
+            "mean weight on the moved object's slot", "per seed: binding / tracked (%)",
             "slot fit R² (mean over slots)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    pm = lambda m, s, f: f"{m:{f}}" + ("" if math.isnan(s) else f" ± {s:{f}}")
     for row, recs in rows.items():
         bs = [(r["seed"], r["eval"]["binding"], r["eval"].get("slot_fit")) for r in recs if r["eval"].get("binding")]
         if not bs:
             continue
+        tr = [100 * record_tracked_accuracy(b, f) for _, b, f in bs]
         acc = mean_std([100 * b["accuracy"] for _, b, _ in bs])
         w = mean_std([b["mean_weight"] for _, b, _ in bs])
         fits = [float(np.mean(f["r2_assigned"])) for _, _, f in bs if f]
-        lines.append(f"| {row} | {len(bs)} | {acc[0]:.1f}" + ("" if math.isnan(acc[1]) else f" ± {acc[1]:.1f}")
-                     + f" | {w[0]:.2f}" + ("" if math.isnan(w[1]) else f" ± {w[1]:.2f}") + " | "
-                     + ", ".join(f"{s}: {100 * b['accuracy']:.1f}" for s, b, _ in bs) + " | "
+        lines.append(f"| {row} | {len(bs)} | {pm(*acc, '.1f')} | "
+                     + (pm(*mean_std(tr), ".1f") if not any(math.isnan(t) for t in tr) else "-")
+                     + f" | {pm(*w, '.2f')} | "
+                     + ", ".join(f"{s}: {100 * b['accuracy']:.1f} / {t:.1f}" for (s, b, _), t in zip(bs, tr)) + " | "
                      + (f"{np.mean(fits):.2f}" if fits else "-") + " |")
     return "\n".join(lines) if len(lines) > 2 else ""
 
