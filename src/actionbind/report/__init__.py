@@ -58,7 +58,7 @@ def build_report(records: list[dict], figures: Path, link_base: str) -> str:
                 "Each slot is assigned to the object whose position it fits best (one-to-one, R² of a linear fit "
                 "over every eval frame); binding accuracy is the fraction of eval transitions whose attention "
                 "argmax is the acted-on object's slot. The assignment gives every object a slot, even one that "
-                f"tracks nothing; *bound and tracked* counts a transition only when the slot also fits its "
+                "tracks nothing; *bound and tracked* counts a transition only when the slot also fits its "
                 f"object with R² ≥ {TRACKED_R2:g}.", "", b, ""]
     pts = fig1_points(rows)
     if pts:
