@@ -188,13 +188,17 @@ def per_seed_markdown(rows: dict[str, list[dict]]) -> str:
 
 
 def record_tracked_accuracy(binding: dict, fit: dict | None) -> float:
-    """A record's tracked binding accuracy: stored by newer evaluations, recomputed from the stored confusion
-    matrix and slot fit for older records; NaN without a slot fit."""
-    if "tracked_accuracy" in binding:
-        return float(binding["tracked_accuracy"])
+    """A record's bound-and-tracked accuracy at ``TRACKED_R2``, from its stored confusion matrix and slot fit
+    (so older records get it too, and every row uses the threshold the table names); NaN without a slot fit."""
     if not fit:
         return float("nan")
     return tracked_accuracy(binding["confusion"], fit["slot_of_object"], fit["r2_assigned"])
+
+
+def plus_minus(pair: tuple[float, float], spec: str) -> str:
+    """``m ± s`` formatted with ``spec``; ``m`` alone when the spread is NaN (one seed)."""
+    m, s = pair
+    return f"{m:{spec}}" + ("" if math.isnan(s) else f" ± {s:{spec}}")
 
 
 def binding_markdown(rows: dict[str, list[dict]]) -> str:
@@ -202,7 +206,6 @@ def binding_markdown(rows: dict[str, list[dict]]) -> str:
             "mean weight on the moved object's slot", "per seed: binding / tracked (%)",
             "slot fit R² (mean over slots)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    pm = lambda m, s, f: f"{m:{f}}" + ("" if math.isnan(s) else f" ± {s:{f}}")
     for row, recs in rows.items():
         bs = [(r["seed"], r["eval"]["binding"], r["eval"].get("slot_fit")) for r in recs if r["eval"].get("binding")]
         if not bs:
@@ -211,9 +214,9 @@ def binding_markdown(rows: dict[str, list[dict]]) -> str:
         acc = mean_std([100 * b["accuracy"] for _, b, _ in bs])
         w = mean_std([b["mean_weight"] for _, b, _ in bs])
         fits = [float(np.mean(f["r2_assigned"])) for _, _, f in bs if f]
-        lines.append(f"| {row} | {len(bs)} | {pm(*acc, '.1f')} | "
-                     + (pm(*mean_std(tr), ".1f") if not any(math.isnan(t) for t in tr) else "-")
-                     + f" | {pm(*w, '.2f')} | "
+        lines.append(f"| {row} | {len(bs)} | {plus_minus(acc, '.1f')} | "
+                     + (plus_minus(mean_std(tr), ".1f") if not any(math.isnan(t) for t in tr) else "-")
+                     + f" | {plus_minus(w, '.2f')} | "
                      + ", ".join(f"{s}: {100 * b['accuracy']:.1f} / {t:.1f}" for (s, b, _), t in zip(bs, tr)) + " | "
                      + (f"{np.mean(fits):.2f}" if fits else "-") + " |")
     return "\n".join(lines) if len(lines) > 2 else ""
@@ -250,9 +253,9 @@ def fig1_markdown(points: dict[str, dict[int, dict]]) -> str:
             r, h = ci95(p["rmse"]), ci95(p["hits"]) if p["hits"] else (float("nan"), float("nan"))
             key = f"pickplace-{model.split()[0]}-l{L}"
             ref = presets.PAPER_FIG1.get(key)
-            ci = lambda x: "" if math.isnan(x[1]) else f" ± {x[1]:.2f}"
-            lines.append(f"| {model} | {L} | {len(p['rmse'])} | {r[0]:.2f}{ci(r)} | "
-                         + ("-" if math.isnan(h[0]) else f"{h[0]:.1f}{ci(h)}") + " | "
+            lines.append(f"| {model} | {L} | {len(p['rmse'])} | {plus_minus(r, '.2f')} | "
+                         + ("-" if math.isnan(h[0]) else f"{h[0]:.1f}" + ("" if math.isnan(h[1]) else f" ± {h[1]:.2f}"))
+                         + " | "
                          + (f"{ref[0]:.2f} / {ref[1]:.1f}" if ref else "-") + " |")
     return "\n".join(lines)
 
