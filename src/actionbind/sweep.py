@@ -357,7 +357,11 @@ def run_sweep(preset_names: list[str], cfg: SweepConfig, overrides: list[str]) -
         if (n := sum(v == s for v in states.values()))) + f"); records in {cfg.results}/")
     if cfg.dry_run:
         for j in jobs:
-            print(f"  {j['name']:32s} {states[j['name']]:8s} -> {results.record_path(cfg.results, j['row'], j['seed'])}")
+            state = states[j["name"]]
+            if state == "partial":  # how far a time-boxed job has got
+                done = runs.epochs_done(Path(j["config"]["out_dir"]) / j["name"])
+                state += f" ({done}/{j['config']['epochs']} epochs)"
+            print(f"  {j['name']:32s} {state:24s} -> {results.record_path(cfg.results, j['row'], j['seed'])}")
         return states
     todo = [j for j in jobs if states[j["name"]] != "done"]
     missing = missing_data(todo)
