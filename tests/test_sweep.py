@@ -98,7 +98,7 @@ def test_sweep_resumes_an_interrupted_job_bit_identically(work, monkeypatch):
     job = sweep.plan(["shapes-hard"], sweep.SweepConfig(seeds="0", tag="t"), TINY + data_args(), work / "b")[0]
     cfg = train_config_from_dict(job["config"])
     train(cfg, preset="shapes-hard", progress=False, deadline=time.time())
-    assert sweep.status(job, "res-b") == "partial"
+    assert sweep.status(job, "res-b") == ("partial", 1)  # one of two epochs finished
     p = run("sweep", "shapes-hard", "--seeds", "0", "--results", "res-b", "--out", "b", "--tag", "t", *TINY,
             *data_args(), "--dry-run", cwd=work)
     assert "partial (1/2 epochs)" in p.stdout and "shapes-hard+t/seed0.json" in p.stdout

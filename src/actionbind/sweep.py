@@ -164,8 +164,9 @@ def open_sweep(sweep_dir: Path, jobs: list[dict[str, Any]], store: str) -> list[
     return jobs
 
 
-def status(job: dict[str, Any], store: str) -> str:
-    """done (a record exists), trained (needs its evaluation), partial (resumable), or new."""
+def status(job: dict[str, Any], store: str) -> tuple[str, int]:
+    """(state, finished epochs): done (a record exists), trained (needs its evaluation), partial
+    (resumable), or new; the epoch count is 0 for done jobs, whose run folder is not read."""
     rec_path = results.record_path(store, job["row"], job["seed"])
     if rec_path.exists():
         rec = results.read_record(rec_path)
@@ -173,12 +174,11 @@ def status(job: dict[str, Any], store: str) -> str:
         if recorded != wanted:
             raise ActionbindError(f"{rec_path} was recorded with other settings "
                                   f"({_first_difference(recorded, wanted)}); move it or use --tag")
-        return "done"
-    run_dir = Path(job["config"]["out_dir"]) / job["name"]
-    done = runs.epochs_done(run_dir)
+        return "done", 0
+    done = runs.epochs_done(Path(job["config"]["out_dir"]) / job["name"])
     if done >= job["config"]["epochs"]:
-        return "trained"
-    return "partial" if done else "new"
+        return "trained", done
+    return ("partial" if done else "new"), done
 
 
 def missing_data(jobs: list[dict[str, Any]]) -> dict[str, str | None]:
@@ -351,7 +351,8 @@ def run_sweep(preset_names: list[str], cfg: SweepConfig, overrides: list[str]) -
     default_name = "_".join(dict.fromkeys(preset_names)) + (f"+{cfg.tag}" if cfg.tag else "")
     sweep_dir = Path(cfg.out or Path("sweeps") / default_name)
     jobs = plan(preset_names, cfg, overrides, sweep_dir)
-    states = {j["name"]: status(j, cfg.results) for j in jobs}
+    found = {j["name"]: status(j, cfg.results) for j in jobs}
+    states = {name: state for name, (state, _) in found.items()}
     print(f"sweep {sweep_dir}: {len(jobs)} jobs (" + ", ".join(
         f"{n} {s}" for s in ("done", "trained", "partial", "new")
         if (n := sum(v == s for v in states.values()))) + f"); records in {cfg.results}/")
@@ -359,8 +360,7 @@ def run_sweep(preset_names: list[str], cfg: SweepConfig, overrides: list[str]) -
         for j in jobs:
             state = states[j["name"]]
             if state == "partial":  # how far a time-boxed job has got
-                done = runs.epochs_done(Path(j["config"]["out_dir"]) / j["name"])
-                state += f" ({done}/{j['config']['epochs']} epochs)"
+                state += f" ({found[j['name']][1]}/{j['config']['epochs']} epochs)"
             print(f"  {j['name']:32s} {state:24s} -> {results.record_path(cfg.results, j['row'], j['seed'])}")
         return states
     todo = [j for j in jobs if states[j["name"]] != "done"]
