@@ -129,6 +129,12 @@ CASES = [
     (["sweep", "shapes-hard"], 1, "missing datasets"),
     (["sweep", "shapes-hard", "--epochs", "0", "--train-data", "data/train.h5"], 1, "--epochs must be a positive"),
     (["sweep", "shapes-hard", "--no-such-flag", "1"], 1, "do not parse"),
+    # overlap
+    (["overlap", "data/train.h5"], 1, "usage: actionbind overlap TRAIN.h5 DATA.h5"),
+    (["overlap", "data/train.h5", "missing.h5"], 1, "dataset not found: missing.h5"),
+    (["overlap", "data/train.h5", "data/notes.txt"], 1, "not a readable HDF5 file"),
+    (["overlap", "data/train.h5", "data/cubes.h5"], 1, "not splits of one environment"),
+    (["overlap", "data/train.h5", "data/eval.h5", "--horizons", "0"], 1, "--horizons must be integers >= 1"),
     # report
     (["report", "nowhere"], 1, "no such results file or folder"),
     (["report", "empty"], 1, "no result records found"),

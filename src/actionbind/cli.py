@@ -11,6 +11,7 @@
     actionbind bench [--field v]            throughput, FLOP/s, speed-ups over the reference paths
     actionbind sweep PRESET... --seeds 0-4  every preset at every seed, resumable (local or Ray), records in
                                             results/
+    actionbind overlap TRAIN DATA...        how much of each eval split its train split holds verbatim
     actionbind report [RESULTS...]          Table 1 (ours beside the paper), Fig. 1 and figures from records
     actionbind demo                         the quick Shapes reproduction (collect, train, eval, table)
 
@@ -147,6 +148,33 @@ def cmd_sweep(args: list[str]) -> int:
     return 1 if "failed" in states.values() else 0
 
 
+def cmd_overlap(args: list[str]) -> int:
+    from dataclasses import dataclass
+
+    from actionbind.data.overlap import format_overlap, split_overlap
+
+    @dataclass(frozen=True)
+    class OverlapConfig:
+        horizons: tuple[int, ...] = (1, 5, 10)
+        """Ranking horizons whose queries (obs_0, a_0..a_{h-1}, obs_h) are looked up in the train split."""
+        json: bool = False
+        """Print each result as JSON too."""
+
+    paths = []
+    while args and not args[0].startswith("-"):
+        paths.append(args.pop(0))
+    cfg = _tyro(OverlapConfig, OverlapConfig(), args, "actionbind overlap TRAIN DATA...",
+                "Fractions of each DATA split's observations, state ids and ranking queries found in TRAIN.")
+    if len(paths) < 2:
+        raise ActionbindError("usage: actionbind overlap TRAIN.h5 DATA.h5 [DATA.h5 ...]")
+    for data in paths[1:]:
+        result = split_overlap(paths[0], data, cfg.horizons)
+        if cfg.json:
+            print(json.dumps(result))
+        print(format_overlap(result))
+    return 0
+
+
 def cmd_report(args: list[str]) -> int:
     from dataclasses import dataclass
 
@@ -180,14 +208,15 @@ RESUME = {"collect": "no final file was written; rerun the same command (a pick-
                      "from its finished chunks)",
           "train": "continue with `actionbind train --resume RUN_DIR`",
           "sweep": "rerun the same command to continue the sweep",
-          "eval": "rerun the evaluation", "bench": "rerun the benchmark", "demo": "rerun the demo (it resumes)"}
+          "eval": "rerun the evaluation", "overlap": "rerun it", "bench": "rerun the benchmark",
+          "demo": "rerun the demo (it resumes)"}
 
 USER_ERRORS = (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError)
 """OS errors that name a path the user gave: reported in one line like an ActionbindError."""
 
 
 VERBS = {"presets": cmd_presets, "collect": cmd_collect, "train": cmd_train, "eval": cmd_eval,
-         "bench": cmd_bench, "sweep": cmd_sweep, "report": cmd_report,
+         "bench": cmd_bench, "sweep": cmd_sweep, "overlap": cmd_overlap, "report": cmd_report,
          "demo": cmd_demo}
 
 
