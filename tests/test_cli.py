@@ -73,6 +73,11 @@ def test_pong_collect_train_eval(tmp_path):
     assert "paper: pong-cswm" in p.stdout
     res = json.loads((tmp_path / "runs/pong/eval.json").read_text())
     assert res["dedup"] == "mask" and res["episodes"] == 6 and "duplicate_pairs" in res["horizons"]["1"]
+    # `eval` takes the run's own dedup (mask), not the grid worlds' none, and can score the unseen queries apart
+    p = run("eval", "runs/pong", "--unseen-in", "data/pong-train.h5", "--horizons", "1", "5", cwd=tmp_path)
+    res = json.loads((tmp_path / "runs/pong/eval.json").read_text())
+    assert res["dedup"] == "mask" and res["unseen_in"] == "data/pong-train.h5"
+    assert 0 < res["horizons"]["5"]["unseen"]["queries"] <= 6 and "queries unseen in train" in p.stdout
     # Shapes data under an Atari preset: another environment, and 3 channels where the Atari models expect 6.
     run("collect", "shapes-eval", "--episodes", "5", "--out", "data/s.h5", cwd=tmp_path)
     p = run("train", "pong-hard", "--train-data", "data/s.h5", "--epochs", "1", cwd=tmp_path, ok=False)

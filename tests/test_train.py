@@ -182,3 +182,37 @@ def test_fit_check_values(shapes_data, tmp_path):
     assert fit["no_change"] == pytest.approx(sum(still) / 50, rel=1e-4)
     assert fit["ratio"] == pytest.approx(fit["model"] / fit["no_change"])
     assert line["fit_train"] > 0 and model.training is False
+
+
+def test_evaluate_unseen_queries(shapes_data, tmp_path):
+    """With a train split that holds the first half of the eval episodes, `unseen` ranks every query among all
+    candidates but averages over the other half only."""
+    import numpy as np
+
+    from actionbind.data.collect import collect_gridworld
+    from actionbind.data.hdf5 import EpisodeWriter, load_episodes
+    from actionbind.metrics.ranking import positive_ranks, ranking_metrics
+    from actionbind.report.tables import format_eval
+
+    ev = load_episodes(shapes_data[1])
+    half = tmp_path / "half.h5"
+    with EpisodeWriter(half, env_id="actionbind/ShapesTrain-v0", seed=0, steps=ev.steps,
+                       frame_shape=ev.frames.shape[2:], extras={"positions": (ev.extras["positions"].shape[2:], np.int8)},
+                       state_id="positions") as w:
+        w.append(ev.frames[:20], ev.actions[:20], positions=ev.extras["positions"][:20])
+    run = train_mod.train(tiny_cfg(shapes_data[0], tmp_path, epochs=1), progress=False)
+    res = evaluate(run, shapes_data[1], horizons=(1, 5), embeddings=tmp_path / "emb.npz", unseen_in=half)
+    emb = np.load(tmp_path / "emb.npz")
+    assert res["unseen_in"] == str(half)
+    for h in (1, 5):
+        ranks = positive_ranks(emb[f"target_{h}"], emb[f"pred_{h}"])
+        unseen = res["horizons"][str(h)]["unseen"]
+        assert unseen == {"queries": 20, **ranking_metrics(ranks[20:])}
+        assert res["horizons"][str(h)]["hits@1"] == ranking_metrics(ranks)["hits@1"]
+    assert "queries unseen in train" in format_eval("r", res)
+    none_left = evaluate(run, shapes_data[1], horizons=(1,), unseen_in=shapes_data[1], save=False)
+    assert none_left["horizons"]["1"]["unseen"] == {"queries": 0}
+    assert "queries unseen in train" not in format_eval("r", none_left)
+    cubes = collect_gridworld("actionbind/CubesEval-v0", tmp_path / "c.h5", 2, 2, progress=False)["path"]
+    with pytest.raises(ActionbindError, match="not splits of one environment"):
+        evaluate(run, shapes_data[1], unseen_in=cubes, save=False)

@@ -311,8 +311,9 @@ class EvalConfig:
     """Rollout lengths to rank at."""
     ks: tuple[int, ...] = (1, 5, 10)
     """Report Hits@k for these k."""
-    dedup: Literal["none", "mask", "rank1"] = "none"
-    """Dedup of candidates with the target's state id: none (grid worlds), mask (Atari default), rank1."""
+    dedup: Literal["run", "none", "mask", "rank1"] = "run"
+    """Dedup of candidates with the target's state id: none, mask or rank1; run (default): the run's own
+    --eval-dedup, as its end-of-training evaluation used (none for the grid worlds, mask for Atari)."""
     ties: Literal["optimistic", "pessimistic"] = "optimistic"
     """Tie rule: optimistic (the positive wins ties, as the paper's code) or pessimistic."""
     negatives: int = 0
@@ -321,6 +322,9 @@ class EvalConfig:
     """Also compute slot correlation over every eval frame."""
     embeddings: str = ""
     """Save predicted/target/all embeddings to this .npz file."""
+    unseen_in: str = ""
+    """Train split to score against as well: each horizon also reports Hits@k / MRR over only the queries
+    (obs_0, actions, obs_h) that it does not hold verbatim (`actionbind overlap`; Pong's one-step queries)."""
     weights: str = "model.safetensors"
     """Weights file in the run folder (model.safetensors: selected; last.safetensors: last epoch)."""
     batch: int = 1000
@@ -338,7 +342,7 @@ class EvalConfig:
                 raise ActionbindError(f"--{name} must be integers >= 1, got {getattr(self, name)}")
         non_negative(self, "negatives")
         positive(self, "batch")
-        choice(self, "dedup", ("none", "mask", "rank1"))
+        choice(self, "dedup", ("run", "none", "mask", "rank1"))
         choice(self, "ties", ("optimistic", "pessimistic"))
         choice(self, "precision", ("auto", "fp32", "bf16", "fp16"))
         device_name(self)

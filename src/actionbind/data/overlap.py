@@ -42,13 +42,7 @@ def _check_horizons(horizons: Sequence[int]) -> None:
         raise ActionbindError(f"--horizons must be integers >= 1, got {list(horizons)}")
 
 
-def overlap(train: Episodes, other: Episodes, horizons: Sequence[int] = (1, 5, 10)) -> dict[str, Any]:
-    """Fractions of ``other``'s observations, state ids and ranking queries that occur in ``train``.
-
-    Returns ``observations`` (over every step of every episode), ``start_observations`` (obs_0 only),
-    ``state_ids`` (None unless both files name the same state id) and ``queries`` (horizon -> fraction of
-    episodes whose h-step query is in train; horizons longer than either split's episodes are left out).
-    """
+def _check_splits(train: Episodes, other: Episodes, horizons: Sequence[int]) -> None:
     _check_horizons(horizons)
     fam_train, fam_other = (env_family(e.attrs.get("env_id", "")) for e in (train, other))
     if fam_train != fam_other:
@@ -58,6 +52,36 @@ def overlap(train: Episodes, other: Episodes, horizons: Sequence[int] = (1, 5, 1
         raise ActionbindError(f"{other.path} holds frames {other.frames.shape[2:]} stacked {other.frame_stack}, "
                               f"but {train.path} holds {train.frames.shape[2:]} stacked {train.frame_stack}: "
                               "not splits of one dataset")
+
+
+def _seen(d_train: list[list[bytes]], train: Episodes, d_other: list[list[bytes]], other: Episodes,
+          horizons: Sequence[int]) -> dict[int, np.ndarray]:
+    out = {}
+    for h in horizons:
+        if h > min(train.steps, other.steps):
+            continue
+        segments = {_segment(obs, acts, t, h) for obs, acts in zip(d_train, train.actions)
+                    for t in range(train.steps - h + 1)}
+        out[int(h)] = np.array([_segment(obs, acts, 0, h) in segments for obs, acts in zip(d_other, other.actions)],
+                               dtype=bool)
+    return out
+
+
+def seen_queries(train: Episodes, other: Episodes, horizons: Sequence[int] = (1, 5, 10)) -> dict[int, np.ndarray]:
+    """Horizon -> bool [E]: whether episode i of ``other``'s h-step ranking query occurs verbatim in ``train``
+    (horizons longer than either split's episodes are left out)."""
+    _check_splits(train, other, horizons)
+    return _seen(observation_digests(train), train, observation_digests(other), other, horizons)
+
+
+def overlap(train: Episodes, other: Episodes, horizons: Sequence[int] = (1, 5, 10)) -> dict[str, Any]:
+    """Fractions of ``other``'s observations, state ids and ranking queries that occur in ``train``.
+
+    Returns ``observations`` (over every step of every episode), ``start_observations`` (obs_0 only),
+    ``state_ids`` (None unless both files name the same state id) and ``queries`` (horizon -> fraction of
+    episodes whose h-step query is in train; horizons longer than either split's episodes are left out).
+    """
+    _check_splits(train, other, horizons)
     d_train, d_other = observation_digests(train), observation_digests(other)
     seen = {d for ep in d_train for d in ep}
     in_train = np.array([[d in seen for d in ep] for ep in d_other], dtype=bool)      # [E, T+1]
@@ -68,13 +92,7 @@ def overlap(train: Episodes, other: Episodes, horizons: Sequence[int] = (1, 5, 1
     if key and key == other.attrs.get("state_id", "") and key in train.extras and key in other.extras:
         ids = {row.tobytes() for ep in train.extras[key] for row in ep}
         out["state_ids"] = float(np.mean([[row.tobytes() in ids for row in ep] for ep in other.extras[key]]))
-    for h in horizons:
-        if h > min(train.steps, other.steps):
-            continue
-        segments = {_segment(obs, acts, t, h) for obs, acts in zip(d_train, train.actions)
-                    for t in range(train.steps - h + 1)}
-        hit = [_segment(obs, acts, 0, h) in segments for obs, acts in zip(d_other, other.actions)]
-        out["queries"][str(h)] = float(np.mean(hit))
+    out["queries"] = {str(h): float(hit.mean()) for h, hit in _seen(d_train, train, d_other, other, horizons).items()}
     return out
 
 

@@ -77,6 +77,8 @@ def evaluate_config(cfg: EvalConfig | FWMEvalConfig) -> dict:
     data = cfg.data or (train_cfg.eval_data[0] if train_cfg.eval_data else "")
     if not data:
         raise ActionbindError(f"no eval dataset: pass --data (the run {cfg.run} names none)")
-    return evaluate(cfg.run, data, horizons=cfg.horizons, ks=cfg.ks, dedup=cfg.dedup, ties=cfg.ties,
+    dedup = train_cfg.eval_dedup if cfg.dedup == "run" else cfg.dedup
+    return evaluate(cfg.run, data, horizons=cfg.horizons, ks=cfg.ks, dedup=dedup, ties=cfg.ties,
                     negatives=cfg.negatives, correlation=cfg.correlation, batch=cfg.batch, device=cfg.device,
-                    precision=cfg.precision, embeddings=cfg.embeddings or None, weights=cfg.weights)
+                    precision=cfg.precision, embeddings=cfg.embeddings or None, unseen_in=cfg.unseen_in or None,
+                    weights=cfg.weights)

@@ -69,18 +69,20 @@ def rollout_all(model: WorldModel, z0: torch.Tensor, actions: torch.Tensor, hori
 def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] = (1, 5, 10),
              ks: Sequence[int] = (1, 5, 10), dedup: str = "none", ties: str = "optimistic", negatives: int = 0,
              correlation: bool = True, batch: int = 1000, device: str = "auto", precision: str = "fp32",
-             embeddings: str | Path | None = None, weights: str = "model.safetensors",
-             save: bool = True, progress: bool = True) -> dict:
+             embeddings: str | Path | None = None, unseen_in: str | Path | None = None,
+             weights: str = "model.safetensors", save: bool = True, progress: bool = True) -> dict:
     """Evaluate a run folder on an eval dataset; returns (and saves to ``eval.json``) the results. With ``save``
-    the run folder is this process's for the whole evaluation, and a failure leaves it unchanged."""
+    the run folder is this process's for the whole evaluation, and a failure leaves it unchanged. With
+    ``unseen_in`` (a train split) each horizon also holds ``unseen``: the metrics over the queries that split
+    does not hold verbatim (:func:`actionbind.data.overlap.seen_queries`), and their count."""
     with runs.run_lock(run_dir) if save else contextlib.nullcontext():
         return _evaluate(run_dir, data, horizons=horizons, ks=ks, dedup=dedup, ties=ties, negatives=negatives,
                          correlation=correlation, batch=batch, device=device, precision=precision,
-                         embeddings=embeddings, weights=weights, save=save, progress=progress)
+                         embeddings=embeddings, unseen_in=unseen_in, weights=weights, save=save, progress=progress)
 
 
 def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlation, batch, device, precision,
-              embeddings, weights, save, progress) -> dict:
+              embeddings, unseen_in, weights, save, progress) -> dict:
     t0, c0 = time.perf_counter(), runs.cpu_seconds()
     dev = resolve_device(device)
     prec = resolve_precision(precision, dev)
@@ -99,6 +101,12 @@ def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlatio
         raise ActionbindError(f"{data}: episodes have {paths.steps} steps, horizon {max(horizons)} requested")
     if dedup != "none" and paths.state_ids is None:
         raise ActionbindError(f"{data}: dedup={dedup!r} needs state ids, which this dataset does not store")
+    seen = None
+    if unseen_in:
+        from actionbind.data.overlap import seen_queries
+
+        check_data(cfg, unseen_in, "train")
+        seen = seen_queries(load_episodes(unseen_in), ep, horizons)                # {h: bool [E]}
     ids_all = paths.state_ids
     positions = ep.extras.get("positions")                             # grid worlds: [E, T+1, J, 2]
     raw_actions = ep.actions                                           # [E, T]
@@ -112,12 +120,17 @@ def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlatio
     results: dict = {"run": str(run_dir), "data": str(data), "episodes": paths.num_episodes, "dedup": dedup,
                      "ties": ties, "negatives": negatives or paths.num_episodes - 1, "precision": prec,
                      "device": str(dev), "horizons": {}}
+    if unseen_in:
+        results["unseen_in"] = str(unseen_in)
     for h in horizons:
         ids = ids_all[:, h] if ids_all is not None else None
         ranks = positive_ranks(z_all[:, h], preds[h], ids=ids, dedup=dedup, ties=ties, negatives=negatives)
         res = ranking_metrics(ranks, ks)
         if ids is not None:
             res["duplicate_pairs"] = duplicate_pairs(ids)
+        if seen is not None:                       # ranked among all candidates, averaged over unseen queries
+            keep = ~seen[h]
+            res["unseen"] = {"queries": int(keep.sum()), **(ranking_metrics(ranks[keep], ks) if keep.any() else {})}
         results["horizons"][str(h)] = res
     if correlation:
         results["slot_correlation"] = slot_correlation(z_all.reshape(-1, *z_all.shape[2:]).numpy())

@@ -263,6 +263,9 @@ def fig1_markdown(points: dict[str, dict[int, dict]]) -> str:
 def format_eval(name: str, result: dict, preset: str = "") -> str:
     """A grid-world/Atari evaluation as a plain-text table, with the paper's Table 1 row when the preset has one."""
     rows = {name: result}
+    unseen = {h: r["unseen"] for h, r in result["horizons"].items() if "hits@1" in r.get("unseen", {})}
+    if unseen:
+        rows[f"{name}, queries unseen in train"] = {"horizons": unseen}
     paper = presets.paper_row(preset) if preset else None
     if paper:
         rows[f"paper: {presets.paper_preset(preset)}"] = paper
