@@ -123,6 +123,9 @@ class TrainConfig:
     is checked against it before training (empty: not checked)."""
     eval_dedup: Literal["none", "mask", "rank1"] = "none"
     """Dedup by state id in that evaluation: none (grid worlds, as the paper's code) or mask (Atari)."""
+    eval_unseen: bool = False
+    """That evaluation also scores, per horizon, only the queries the train data does not hold verbatim
+    (`unseen`; on for Atari, whose Pong test split shares 14.5% of its one-step queries with train)."""
     model: ModelConfig | FWMConfig = field(default_factory=ModelConfig)
     """The world model: an image world model (grid worlds, Atari; kind cswm) or the factored pick-and-place
     model (kind fwm). Presets pick the kind; its fields are overridden as --model.<field>."""

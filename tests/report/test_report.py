@@ -122,3 +122,19 @@ def test_paper_row_keeps_the_means():
     row = presets.paper_row("shapes-hard-quick")
     assert row["horizons"]["10"] == {"hits@1": pytest.approx(0.934), "mrr": pytest.approx(0.943)}
     assert row["slot_correlation"] == 0.08
+
+
+def test_unseen_queries_table(tmp_path):
+    plain = fake_record("shapes-hard", 0, 98.0)
+    pong = fake_record("pong-hard", 1, 60.0)
+    pong["eval"]["episodes"] = 1000
+    for h, n in (("1", 855), ("5", 1000)):
+        pong["eval"]["horizons"][h]["unseen"] = {"queries": n, "hits@1": 0.5, "mrr": 0.625}
+    pong["eval"]["horizons"]["10"]["unseen"] = {"queries": 0}               # nothing left to average
+    assert tables.unseen_markdown(tables.group([plain])) == ""
+    md = tables.unseen_markdown(tables.group([plain, pong])).splitlines()
+    assert len(md) == 3 and md[2] == ("| pong-hard | 1 | 60.0 / 50.0 | 61.0 / 62.5 | 855 of 1000 | 60.0 / 50.0 | "
+                                      "61.0 / 62.5 | 1000 of 1000 | 60.0 / - | 61.0 / - | 0 of 1000 |")
+    text = report.build_report([plain, pong], tmp_path / "figs", "figs")
+    assert "## Queries not seen in training" in text and md[2] in text
+    assert "## Queries not seen in training" not in report.build_report([plain], tmp_path / "f2", "f2")

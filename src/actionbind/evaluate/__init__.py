@@ -20,7 +20,8 @@ def _gridworld(run_dir, cfg):
     if len(cfg.eval_data) != 1:
         raise ActionbindError(f"run {run_dir}: a {cfg.env or 'grid-world'} evaluation takes one eval dataset, "
                               f"the config names {len(cfg.eval_data)}")
-    return evaluate(run_dir, cfg.eval_data[0], dedup=cfg.eval_dedup, device=cfg.device)
+    return evaluate(run_dir, cfg.eval_data[0], dedup=cfg.eval_dedup, device=cfg.device,
+                    unseen_in=cfg.train_data if cfg.eval_unseen else None)
 
 
 def _pickplace(run_dir, cfg):

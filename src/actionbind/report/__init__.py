@@ -24,7 +24,7 @@ from actionbind.errors import ActionbindError
 from actionbind.metrics.binding import TRACKED_R2
 from actionbind.report.figures import plot_attention, plot_fig1, plot_fit, plot_losses, plot_slots
 from actionbind.report.tables import (binding_markdown, fig1_markdown, fig1_points, group, per_seed_markdown,
-                                      table1_markdown, hours)
+                                      table1_markdown, hours, unseen_markdown)
 
 README_BEGIN, README_END = "<!-- results:begin -->", "<!-- results:end -->"
 
@@ -60,6 +60,13 @@ def build_report(records: list[dict], figures: Path, link_base: str) -> str:
                 "argmax is the acted-on object's slot. The assignment gives every object a slot, even one that "
                 "tracks nothing; *bound and tracked* counts a transition only when the slot also fits its "
                 f"object with R² ≥ {TRACKED_R2:g}.", "", b, ""]
+    u = unseen_markdown(rows)
+    if u:
+        out += ["## Queries not seen in training", "",
+                "The same rankings averaged over only the eval queries (obs_0, actions, obs_h) that the train split "
+                "does not hold verbatim (each still ranked among all candidates; docs/protocol.md §A3, §A6). The "
+                "Atari splits are kept apart only at their start states, so some one-step queries repeat training "
+                "transitions. Not a paper metric.", "", u, ""]
     pts = fig1_points(rows)
     if pts:
         plot_fig1(pts, figures / "fig1.png")

@@ -187,6 +187,28 @@ def per_seed_markdown(rows: dict[str, list[dict]]) -> str:
     return "\n".join(lines)
 
 
+def unseen_markdown(rows: dict[str, list[dict]]) -> str:
+    """Per seed, Hits@1 / MRR (%) over all eval queries and over only those the train split does not hold
+    verbatim (records whose evaluation scored them: ``eval_unseen``), with how many queries that leaves."""
+    head = ["row", "seed"] + [f"{h}-step {what}" for h in ("1", "5", "10")
+                              for what in ("H@1 all / unseen", "MRR all / unseen", "unseen queries")]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row, recs in rows.items():
+        for r in recs:
+            hz = r["eval"].get("horizons") or {}
+            if not any("unseen" in v for v in hz.values()):
+                continue
+            cells = [row, str(r["seed"])]
+            for h in ("1", "5", "10"):
+                res, un = hz.get(h, {}), hz.get(h, {}).get("unseen", {})
+                for m in ("hits@1", "mrr"):
+                    both = [f"{100 * d[m]:.1f}" if m in d else "-" for d in (res, un)]
+                    cells.append(" / ".join(both))
+                cells.append(f"{un['queries']} of {r['eval'].get('episodes', '?')}" if un else "-")
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) if len(lines) > 2 else ""
+
+
 def record_tracked_accuracy(binding: dict, fit: dict | None) -> float:
     """A record's bound-and-tracked accuracy at ``TRACKED_R2``, from its stored confusion matrix and slot fit
     (so older records get it too, and every row uses the threshold the table names); NaN without a slot fit."""
