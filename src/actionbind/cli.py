@@ -12,6 +12,7 @@
     actionbind sweep PRESET... --seeds 0-4  every preset at every seed, resumable (local or Ray), records in
                                             results/
     actionbind overlap TRAIN DATA...        how much of each eval split its train split holds verbatim
+    actionbind ceiling DATA... --keep I...  Hits@k / MRR of an embedding that resolves only part of the state
     actionbind report [RESULTS...]          Table 1 (ours beside the paper), Fig. 1 and figures from records
     actionbind demo                         the quick Shapes reproduction (collect, train, eval, table)
 
@@ -25,6 +26,7 @@ import os
 import signal
 import sys
 from pathlib import Path
+from typing import Literal
 
 from actionbind.errors import ActionbindError
 
@@ -175,6 +177,57 @@ def cmd_overlap(args: list[str]) -> int:
     return 0
 
 
+def cmd_ceiling(args: list[str]) -> int:
+    from dataclasses import dataclass
+
+    import numpy as np
+
+    from actionbind.data.hdf5 import decode_attr, open_dataset
+    from actionbind.metrics.ceiling import partial_state_ceiling
+
+    @dataclass(frozen=True)
+    class CeilingConfig:
+        keep: tuple[int, ...] = ()
+        """Indices into each flattened state id that the embedding resolves (Pong RAM: 49 ball x, 54 ball y,
+        50 computer paddle, 51 agent paddle)."""
+        horizons: tuple[int, ...] = (1, 5, 10)
+        """Ranking horizons: the targets are the states at these steps."""
+        dedup: Literal["mask", "none"] = "mask"
+        """The evaluation's dedup rule (mask: the Atari default; none: the grid worlds')."""
+        json: bool = False
+        """Print each result as JSON too."""
+
+    paths = []
+    while args and not args[0].startswith("-"):
+        paths.append(args.pop(0))
+    cfg = _tyro(CeilingConfig, CeilingConfig(), args, "actionbind ceiling DATA... --keep I...",
+                "Expected Hits@k and MRR, at each horizon, of an embedding that resolves only the state-id "
+                "entries --keep (ties broken at random), from the state ids of DATA alone.")
+    if not paths or not cfg.keep:
+        raise ActionbindError("usage: actionbind ceiling DATA.h5 [DATA.h5 ...] --keep I [I ...]")
+    for path in paths:
+        with open_dataset(path) as f:
+            key = decode_attr(f.attrs.get("state_id", ""))
+            if not key or key not in f:
+                raise ActionbindError(f"{path} stores no state ids (attribute state_id names none)")
+            ids = f[key][:]                                                        # [E, T+1, ...]
+        width = int(np.prod(ids.shape[2:], dtype=np.int64))
+        if max(cfg.keep) >= width or min(cfg.keep) < 0:
+            raise ActionbindError(f"--keep {list(cfg.keep)}: {path} holds {width} state-id entries per step "
+                                  f"({key} {tuple(ids.shape[2:])}), so indices must lie in [0, {width})")
+        if max(cfg.horizons) >= ids.shape[1] or min(cfg.horizons) < 0:
+            raise ActionbindError(f"--horizons {list(cfg.horizons)}: {path} holds steps 0..{ids.shape[1] - 1}")
+        result = {"data": path, "state_id": key, "keep": list(cfg.keep), "dedup": cfg.dedup,
+                  "horizons": {str(h): partial_state_ceiling(ids[:, h], cfg.keep, dedup=cfg.dedup)
+                               for h in cfg.horizons}}
+        if cfg.json:
+            print(json.dumps(result))
+        cells = [f"{h} step{'s' * (h != '1')} H@1 {100 * r['hits@1']:.1f}% MRR {100 * r['mrr']:.1f}% "
+                 f"({100 * r['ambiguous']:.1f}% tied)" for h, r in result["horizons"].items()]
+        print(f"{Path(path).name}, {key} entries {list(cfg.keep)}, dedup {cfg.dedup}: " + "; ".join(cells))
+    return 0
+
+
 def cmd_report(args: list[str]) -> int:
     from dataclasses import dataclass
 
@@ -208,7 +261,7 @@ RESUME = {"collect": "no final file was written; rerun the same command (a pick-
                      "from its finished chunks)",
           "train": "continue with `actionbind train --resume RUN_DIR`",
           "sweep": "rerun the same command to continue the sweep",
-          "eval": "rerun the evaluation", "overlap": "rerun it", "bench": "rerun the benchmark",
+          "eval": "rerun the evaluation", "overlap": "rerun it", "ceiling": "rerun it", "bench": "rerun the benchmark",
           "demo": "rerun the demo (it resumes)"}
 
 USER_ERRORS = (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError)
@@ -216,7 +269,7 @@ USER_ERRORS = (FileNotFoundError, IsADirectoryError, NotADirectoryError, Permiss
 
 
 VERBS = {"presets": cmd_presets, "collect": cmd_collect, "train": cmd_train, "eval": cmd_eval,
-         "bench": cmd_bench, "sweep": cmd_sweep, "overlap": cmd_overlap, "report": cmd_report,
+         "bench": cmd_bench, "sweep": cmd_sweep, "overlap": cmd_overlap, "ceiling": cmd_ceiling, "report": cmd_report,
          "demo": cmd_demo}
 
 
