@@ -51,10 +51,10 @@ def partial_state_ceiling(ids: np.ndarray, keep: Sequence[int], *, ks: Sequence[
     ``mask`` (candidates with the target's full state do not count) or ``none``. Also returns ``tied``, the
     mean number of rivals tied with the positive, and ``ambiguous``, the fraction of targets with at least one.
     """
-    g = _tied_counts(ids, keep, dedup).astype(np.float64)                          # [N] >= 1
-    harmonic = np.array([np.sum(1.0 / np.arange(1, n + 1)) for n in range(int(g.max()) + 1)])
+    g = _tied_counts(ids, keep, dedup)                                             # [N] >= 1
+    harmonic = np.concatenate([[0.0], np.cumsum(1.0 / np.arange(1, g.max() + 1))])  # harmonic[n] = 1 + ... + 1/n
     out = {f"hits@{k}": float(np.mean(np.minimum(k, g) / g)) for k in ks}
-    out["mrr"] = float(np.mean(harmonic[g.astype(np.int64)] / g))
+    out["mrr"] = float(np.mean(harmonic[g] / g))
     out["tied"] = float(np.mean(g - 1))
     out["ambiguous"] = float(np.mean(g > 1))
     return out
