@@ -54,6 +54,42 @@ def test_resume_continues_identically(shapes_data, tmp_path):
     assert meta["resumes"][0]["resumed_at_epoch"] == 1
 
 
+def test_resume_refuses_other_training_data(shapes_data, tmp_path):
+    """A run resumed on data re-collected elsewhere must see the same episodes; the refusal leaves it intact."""
+    import shutil
+
+    import h5py
+
+    data = tmp_path / "train.h5"
+    shutil.copy(shapes_data[0], data)
+    part = train_mod.train(tiny_cfg(str(data), tmp_path, epochs=2, run_name="part"), progress=False,
+                           stop_after_epoch=1)
+    meta = json.loads((part / "metadata.json").read_text())
+    assert len(meta["train_data_digest"]) == 32
+    with h5py.File(data, "a") as f:
+        f["frames"][0, 0, 0, 0, 0] ^= 1
+    with pytest.raises(ActionbindError, match="not the data this run trained on"):
+        train_mod.train(None, resume=part, progress=False)
+    assert len((part / "metrics.jsonl").read_text().splitlines()) == 1
+    assert json.loads((part / "metadata.json").read_text()) == meta
+    with h5py.File(data, "a") as f:                          # the original bytes again: it resumes
+        f["frames"][0, 0, 0, 0, 0] ^= 1
+    train_mod.train(None, resume=part, progress=False)
+    meta = json.loads((part / "metadata.json").read_text())
+    assert meta["resumes"][0]["train_data_digest"] == meta["train_data_digest"]
+
+
+def test_resume_of_a_run_without_a_digest_records_one(shapes_data, tmp_path):
+    part = train_mod.train(tiny_cfg(shapes_data[0], tmp_path, epochs=2, run_name="old"), progress=False,
+                           stop_after_epoch=1)
+    meta = json.loads((part / "metadata.json").read_text())
+    digest = meta.pop("train_data_digest")                   # as written before digests were recorded
+    (part / "metadata.json").write_text(json.dumps(meta))
+    train_mod.train(None, resume=part, progress=False)
+    meta = json.loads((part / "metadata.json").read_text())
+    assert "train_data_digest" not in meta and meta["resumes"][0]["train_data_digest"] == digest
+
+
 def test_same_seed_same_weights(shapes_data, tmp_path):
     cfg = tiny_cfg(shapes_data[0], tmp_path, epochs=1, model=ModelConfig(binding="soft"))
     a = train_mod.train(replace(cfg, run_name="a"), progress=False)

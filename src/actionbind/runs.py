@@ -4,7 +4,8 @@
 
     runs/<name>/
         config.json          resolved TrainConfig (plus the preset it came from)
-        metadata.json        versions, git revision, host, device, precision, CPU features, timings
+        metadata.json        versions, git revision, host, device, precision, CPU features, timings,
+                             the training file's content digest (a resume on other data is refused)
         metrics.jsonl        one JSON object per epoch (and the final evaluation)
         tb/                  TensorBoard event files
         model.safetensors    selected weights (lowest training loss so far; final after training)
@@ -116,6 +117,18 @@ def run_metadata(**extra: Any) -> dict[str, Any]:
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
     meta.update(extra)
     return meta
+
+
+def check_same_data(meta: dict[str, Any], path: str | os.PathLike, digest: str) -> None:
+    """Raise when a resumed run's training file is not the one it trained on so far: ``digest`` (of
+    :func:`actionbind.data.hdf5.content_digest`) against the earliest one its ``metadata.json`` records (the
+    first start's, else a resume's). Runs recorded before the digest existed pass and record it now."""
+    recorded = [m.get("train_data_digest") for m in (meta, *meta.get("resumes", []))]
+    recorded = [d for d in recorded if d]
+    if recorded and recorded[0] != digest:
+        raise ActionbindError(f"train data {path} is not the data this run trained on (content digest {digest} "
+                              f"against {recorded[0]} in its metadata.json): resume with the same episodes, or "
+                              "start a new run")
 
 
 def new_run_dir(cfg: TrainConfig, preset: str) -> Path:

@@ -27,6 +27,7 @@ from tqdm import tqdm
 from actionbind.config import TrainConfig, to_dict
 from actionbind.data import training_set
 from actionbind.data.checks import check_data
+from actionbind.data.hdf5 import content_digest
 from actionbind.errors import ActionbindError
 from actionbind.models import build_model
 from actionbind.models.kernels import resolve_kernels, set_kernels
@@ -148,7 +149,12 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
     precision = resolve_precision(cfg.precision, device)
     allocator = tune_cpu_allocator() if device.type == "cpu" else "default"
 
-    # -- data ----------------------------------------------------------------------------------------
+    # -- data (a resumed run must see the bytes its first start trained on) -----------------------------
+    meta_path = run_dir / "metadata.json"
+    data_digest = content_digest(cfg.train_data)
+    first = json.loads(meta_path.read_text()) if resume is not None and meta_path.exists() else None
+    if first is not None:
+        runs.check_same_data(first, cfg.train_data, data_digest)
     data = training_set(cfg, device)
     N = len(data)
     fit_idx = fit_sample(N, cfg.fit_check, cfg.seed).to(device) if cfg.fit_check else None
@@ -180,10 +186,9 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
                   else {k: v.detach().clone() for k, v in model.state_dict().items()})
     meta = runs.run_metadata(device=str(device), precision=precision, allocator=allocator, kernels=kernels,
                              preset=preset,
-                             transitions=N, parameters=sum(p.numel() for p in model.parameters()), resumed_at_epoch=start_epoch)
-    meta_path = run_dir / "metadata.json"
-    if start_epoch > 0 and meta_path.exists():  # keep the first start's metadata, list the resumes
-        first = json.loads(meta_path.read_text())
+                             transitions=N, train_data_digest=data_digest,
+                             parameters=sum(p.numel() for p in model.parameters()), resumed_at_epoch=start_epoch)
+    if start_epoch > 0 and first is not None:  # keep the first start's metadata, list the resumes
         first.setdefault("resumes", []).append(meta)
         meta = first
     runs.atomic_write_text(meta_path, json.dumps(meta, indent=2))

@@ -4,7 +4,7 @@ import pytest
 
 from actionbind.data.collect import collect_gridworld
 from actionbind.data.datasets import PathSet, TransitionSet, encode_actions
-from actionbind.data.hdf5 import EpisodeWriter, load_episodes
+from actionbind.data.hdf5 import EpisodeWriter, content_digest, load_episodes
 from actionbind.envs.gridworld import position_action, render_shapes
 from actionbind.errors import ActionbindError
 
@@ -27,6 +27,19 @@ def test_round_trip_and_attrs(tmp_path):
     attrs = ep.attrs
     assert attrs["episodes"] == 3 and attrs["env_id"] == "x" and "numpy" in attrs["versions"]
     assert not (tmp_path / "a.h5.partial").exists()
+
+
+def test_content_digest_sees_data_not_attributes(tmp_path):
+    a, b = write_tiny(tmp_path / "a.h5"), write_tiny(tmp_path / "b.h5")
+    with h5py.File(b, "a") as f:                              # dates and timings differ between collections
+        f.attrs["created"] = "another day"
+    digest = content_digest(a)
+    assert content_digest(b) == digest and len(digest) == 32
+    assert content_digest(a, chunk_bytes=1) == digest         # the chunking leaves it alone
+    with h5py.File(b, "a") as f:                              # one changed byte of one frame
+        f["frames"][2, 4, 49, 49, 2] = 7
+    assert content_digest(b) != digest
+    assert content_digest(write_tiny(tmp_path / "c.h5", n=2)) != digest   # fewer episodes
 
 
 def test_interrupted_write_leaves_no_file(tmp_path):

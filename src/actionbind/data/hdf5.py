@@ -22,7 +22,9 @@ collection never leaves a file that looks finished.
 
 from __future__ import annotations
 
+import hashlib
 import json
+import math
 import os
 import platform
 import time
@@ -210,6 +212,29 @@ def decode_attr(v: Any) -> Any:
     if isinstance(v, np.generic):
         return v.item()
     return v
+
+
+def content_digest(path: str | os.PathLike, chunk_bytes: int = 64 << 20) -> str:
+    """A 128-bit BLAKE2b hex digest of every dataset in an HDF5 file: its name, dtype, shape and bytes.
+
+    Attributes are left out (they hold dates and timings), so two collections of the same episodes, on any
+    machine, give the same digest. Reads ``chunk_bytes`` at a time; a resumed run compares it with the one its
+    first start recorded (``train.py``).
+    """
+    h = hashlib.blake2b(digest_size=16)
+    with h5py.File(path, "r") as f:
+        names: list[str] = []
+        f.visititems(lambda name, obj: names.append(name) if isinstance(obj, h5py.Dataset) else None)
+        for name in sorted(names):
+            d = f[name]
+            h.update(f"{name}|{d.dtype.str}|{d.shape}|".encode())
+            if d.ndim == 0:
+                h.update(np.ascontiguousarray(d[()]).tobytes())
+                continue
+            rows = max(1, chunk_bytes // max(1, d.dtype.itemsize * math.prod(d.shape[1:])))
+            for i in range(0, d.shape[0], rows):
+                h.update(np.ascontiguousarray(d[i:i + rows]).tobytes())
+    return h.hexdigest()
 
 
 def open_dataset(path: str | os.PathLike, fmt: str = FORMAT, required: tuple[str, ...] | None = None,
