@@ -101,7 +101,9 @@ def test_sweep_resumes_an_interrupted_job_bit_identically(work, monkeypatch):
     assert sweep.status(job, "res-b") == ("partial", 1)  # one of two epochs finished
     p = run("sweep", "shapes-hard", "--seeds", "0", "--results", "res-b", "--out", "b", "--tag", "t", *TINY,
             *data_args(), "--dry-run", cwd=work)
-    assert "partial (1/2 epochs)" in p.stdout and "shapes-hard+t/seed0.json" in p.stdout
+    assert "partial (1/2 epochs, median " in p.stdout and "shapes-hard+t/seed0.json" in p.stdout
+    seconds = json.loads((work / "b/runs/shapes-hard__seed0/metrics.jsonl").read_text())["seconds"]
+    assert f"median {seconds:.0f} s an epoch: ~{seconds / 3600:.1f} h to go)" in p.stdout   # one epoch to go
     # ... and continued by rerunning the sweep
     p = run("sweep", "shapes-hard", "--seeds", "0", "--results", "res-b", "--out", "b", "--tag", "t", *TINY,
             *data_args(), cwd=work)
@@ -111,6 +113,16 @@ def test_sweep_resumes_an_interrupted_job_bit_identically(work, monkeypatch):
     assert a.keys() == b.keys() and all((a[k] == b[k]).all() for k in a)
     ra, rb = (results.read_record(work / d / "shapes-hard+t/seed0.json") for d in ("res", "res-b"))
     assert ra["eval"]["horizons"] == rb["eval"]["horizons"]
+
+
+def test_pace_is_the_median_epoch_times_the_epochs_left(tmp_path):
+    job = {"name": "r", "config": {"out_dir": str(tmp_path), "epochs": 10}}
+    assert sweep.pace(job, 0) == ""                                   # no folder yet
+    (tmp_path / "r").mkdir()
+    lines = [{"epoch": 0, "seconds": 100.0}, {"epoch": 1, "seconds": 900.0}, {"epoch": 2, "seconds": 110.0},
+             {"eval": {"horizons": {}}}]                              # a slow epoch and a non-epoch record
+    (tmp_path / "r" / "metrics.jsonl").write_text("\n".join(json.dumps(x) for x in lines) + "\n")
+    assert sweep.pace(job, 3) == ", median 110 s an epoch: ~0.2 h to go"   # 7 x 110 s = 0.21 h
 
 
 def test_sweep_time_box_starts_nothing_after_the_deadline(work):

@@ -24,6 +24,7 @@ import hashlib
 import json
 import multiprocessing as mp
 import os
+import statistics
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -179,6 +180,17 @@ def status(job: dict[str, Any], store: str) -> tuple[str, int]:
     if done >= job["config"]["epochs"]:
         return "trained", done
     return ("partial" if done else "new"), done
+
+
+def pace(job: dict[str, Any], done: int) -> str:
+    """", median 412 s an epoch: ~11.3 h to go" for a partial job, from its epochs' wall times so far ("" when
+    none is logged). The median passes over epochs slowed by other work on the machine."""
+    path = Path(job["config"]["out_dir"]) / job["name"] / "metrics.jsonl"
+    seconds = [r["seconds"] for r in runs.read_jsonl(path) if "epoch" in r and "seconds" in r]
+    if not seconds:
+        return ""
+    median = statistics.median(seconds)
+    return f", median {median:.0f} s an epoch: ~{median * (job['config']['epochs'] - done) / 3600:.1f} h to go"
 
 
 def missing_data(jobs: list[dict[str, Any]]) -> dict[str, str | None]:
@@ -359,8 +371,8 @@ def run_sweep(preset_names: list[str], cfg: SweepConfig, overrides: list[str]) -
     if cfg.dry_run:
         for j in jobs:
             state = states[j["name"]]
-            if state == "partial":  # how far a time-boxed job has got
-                state += f" ({found[j['name']][1]}/{j['config']['epochs']} epochs)"
+            if state == "partial":  # how far a time-boxed job has got, and how long it has to go at its pace
+                state += f" ({found[j['name']][1]}/{j['config']['epochs']} epochs{pace(j, found[j['name']][1])})"
             print(f"  {j['name']:32s} {state:24s} -> {results.record_path(cfg.results, j['row'], j['seed'])}")
         return states
     todo = [j for j in jobs if states[j["name"]] != "done"]
