@@ -181,7 +181,11 @@ def test_a_live_owner_blocks_a_second_writer_and_a_stale_lock_is_taken_over(base
         lock.write_text(json.dumps({"pid": owner.pid, "host": socket.gethostname(), "started": "now"}))
         before = snapshot(work)
         assert main(["eval", RUN]) == 1
-        assert f"is in use by process {owner.pid}" in capsys.readouterr().err
+        err = capsys.readouterr().err
+        assert f"is in use by process {owner.pid}" in err and "--no-save" in err
+        assert snapshot(work) == before
+        assert main(["eval", RUN, "--no-save", "--negatives", "5"]) == 0   # reads a live run, writes nothing
+        assert '"horizons"' in capsys.readouterr().out
         assert snapshot(work) == before
         assert main(["train", "--resume", RUN]) == 1                   # a second writer fails at once
         assert f"is in use by process {owner.pid}" in capsys.readouterr().err

@@ -66,6 +66,11 @@ def test_train_eval_baseline_without_simulator(pp_dir):
     assert res["zero_shot"]["ranking"]["3cm"]["motion"] == mo                       # one zero-shot task
     epoch = json.loads((d / "runs/fwm/metrics.jsonl").read_text().splitlines()[0])
     assert epoch["fit_train"] > 0 and epoch["fit_eval"]["no_change"] > 0 and np.isfinite(epoch["fit_eval"]["model"])
+    files = {f.name: f.stat().st_mtime_ns for f in (d / "runs/fwm").iterdir()}
+    p = run("eval", "runs/fwm", "--data", "data/demos.h5", "--no-ranking", "--probe-epochs", "1", "--no-save",
+            "--device", "cpu", cwd=d)
+    assert '"probe"' in p.stdout
+    assert {f.name: f.stat().st_mtime_ns for f in (d / "runs/fwm").iterdir()} == files   # nothing written
     p = run("eval", "runs/fwm", "--data", "data/train.h5", "--no-ranking", "--copies", "0", cwd=d, ok=False)
     assert p.returncode == 1 and "copies" in p.stderr
 

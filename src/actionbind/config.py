@@ -330,6 +330,10 @@ class EvalConfig:
     (obs_0, actions, obs_h) that it does not hold verbatim (`actionbind overlap`; Pong's one-step queries)."""
     weights: str = "model.safetensors"
     """Weights file in the run folder (model.safetensors: selected; last.safetensors: last epoch)."""
+    save: bool = True
+    """Write the results into the run folder (eval.json, a metrics.jsonl line), which needs the folder free;
+    --no-save only prints them, and so evaluates a run that is still training (its weights as of its last
+    finished epoch)."""
     batch: int = 1000
     """Episodes per forward batch."""
     device: str = "auto"
@@ -418,6 +422,9 @@ class FWMEvalConfig:
     """Seed of the probe and of the perturbations."""
     weights: str = "model.safetensors"
     """Weights file in the run folder."""
+    save: bool = True
+    """Write the results, the probe and the attention files into the run folder, which needs the folder free;
+    --no-save only prints the results, and so evaluates a run that is still training."""
     batch: int = 1024
     """States per encoder batch."""
     device: str = "auto"

@@ -20,6 +20,7 @@ Every file is written to a temporary name and renamed, so a killed run never lea
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
@@ -255,6 +256,14 @@ class Lock:
 def run_lock(run_dir: str | os.PathLike) -> Lock:
     """The lock that makes a run folder one process's at a time (training, evaluation)."""
     return Lock(Path(run_dir) / ".lock", f"run folder {run_dir}")
+
+
+def eval_lock(run_dir: str | os.PathLike, save: bool) -> Lock | contextlib.nullcontext:
+    """What an evaluation holds: the run folder's lock when it writes its results there (``save``), else
+    nothing, since one that only reports may read a folder that is still training (weights are renamed in)."""
+    if not save:
+        return contextlib.nullcontext()
+    return Lock(Path(run_dir) / ".lock", f"run folder {run_dir} (`actionbind eval --no-save` reads it without writing)")
 
 
 def epochs_done(run_dir: str | os.PathLike) -> int:

@@ -57,7 +57,7 @@ EVAL_CONFIGS = {"cswm": EvalConfig, "fwm": FWMEvalConfig}
 
 def evaluate_config(cfg: EvalConfig | FWMEvalConfig) -> dict:
     """``actionbind eval``: evaluate ``cfg.run`` with the given options (the data default to the run's
-    ``eval_data``); returns the results, also saved in the run folder."""
+    ``eval_data``); returns the results, also saved in the run folder unless ``cfg.save`` is off."""
     train_cfg, _ = runs.load_config(cfg.run)
     if isinstance(cfg, FWMEvalConfig):
         from actionbind.evaluate.pickplace import evaluate_fwm
@@ -70,7 +70,7 @@ def evaluate_config(cfg: EvalConfig | FWMEvalConfig) -> dict:
                             probe_hidden=cfg.probe_hidden, ranking=cfg.ranking, eps_cm=cfg.eps_cm, copies=cfg.copies,
                             max_tries=cfg.max_tries, simulate=cfg.simulate, attention_demos=cfg.attention_demos,
                             seed=cfg.seed, weights=cfg.weights, batch=cfg.batch, device=cfg.device,
-                            negatives_cache=cfg.negatives_cache, workers=cfg.workers)
+                            negatives_cache=cfg.negatives_cache, workers=cfg.workers, save=cfg.save)
     from actionbind.evaluate.gridworld import evaluate
 
     if not cfg.data and len(train_cfg.eval_data) > 1:
@@ -82,4 +82,4 @@ def evaluate_config(cfg: EvalConfig | FWMEvalConfig) -> dict:
     return evaluate(cfg.run, data, horizons=cfg.horizons, ks=cfg.ks, dedup=dedup, ties=cfg.ties,
                     negatives=cfg.negatives, correlation=cfg.correlation, batch=cfg.batch, device=cfg.device,
                     precision=cfg.precision, embeddings=cfg.embeddings or None, unseen_in=cfg.unseen_in or None,
-                    weights=cfg.weights)
+                    weights=cfg.weights, save=cfg.save)

@@ -9,7 +9,6 @@ encoding of every frame. Ranking is over the whole eval set (``docs/protocol.md`
 
 from __future__ import annotations
 
-import contextlib
 import json
 import time
 from pathlib import Path
@@ -75,7 +74,7 @@ def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] =
     the run folder is this process's for the whole evaluation, and a failure leaves it unchanged. With
     ``unseen_in`` (a train split) each horizon also holds ``unseen``: the metrics over the queries that split
     does not hold verbatim (:func:`actionbind.data.overlap.seen_queries`), and their count."""
-    with runs.run_lock(run_dir) if save else contextlib.nullcontext():
+    with runs.eval_lock(run_dir, save):
         return _evaluate(run_dir, data, horizons=horizons, ks=ks, dedup=dedup, ties=ties, negatives=negatives,
                          correlation=correlation, batch=batch, device=device, precision=precision,
                          embeddings=embeddings, unseen_in=unseen_in, weights=weights, save=save, progress=progress)

@@ -23,7 +23,6 @@ Follows FWM §IV-A (``docs/protocol.md``, pick and place):
 
 from __future__ import annotations
 
-import contextlib
 import json
 import time
 from pathlib import Path
@@ -116,7 +115,7 @@ def evaluate_fwm(run_dir: str | Path, data: Sequence[str | Path], *, probe_data:
                   max_tries=max_tries, simulate=simulate, attention_demos=attention_demos, seed=seed,
                   weights=weights, batch=batch, device=device, negatives_cache=negatives_cache, workers=workers,
                   goal_check_factory=goal_check_factory, save=save, progress=progress)
-    with runs.run_lock(run_dir) if save else contextlib.nullcontext():
+    with runs.eval_lock(run_dir, save):
         return _evaluate_fwm(run_dir, data, **kwargs)
 
 
