@@ -253,9 +253,10 @@ class Lock:
         self.release()
 
 
-def run_lock(run_dir: str | os.PathLike) -> Lock:
-    """The lock that makes a run folder one process's at a time (training, evaluation)."""
-    return Lock(Path(run_dir) / ".lock", f"run folder {run_dir}")
+def run_lock(run_dir: str | os.PathLike, hint: str = "") -> Lock:
+    """The lock that makes a run folder one process's at a time (training, evaluation); ``hint`` follows the
+    folder's name in the error for a busy folder."""
+    return Lock(Path(run_dir) / ".lock", f"run folder {run_dir}" + (f" ({hint})" if hint else ""))
 
 
 def eval_lock(run_dir: str | os.PathLike, save: bool) -> Lock | contextlib.nullcontext:
@@ -263,7 +264,7 @@ def eval_lock(run_dir: str | os.PathLike, save: bool) -> Lock | contextlib.nullc
     nothing, since one that only reports may read a folder that is still training (weights are renamed in)."""
     if not save:
         return contextlib.nullcontext()
-    return Lock(Path(run_dir) / ".lock", f"run folder {run_dir} (`actionbind eval --no-save` reads it without writing)")
+    return run_lock(run_dir, "`actionbind eval --no-save` reads it without writing")
 
 
 def epochs_done(run_dir: str | os.PathLike) -> int:

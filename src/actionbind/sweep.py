@@ -370,9 +370,9 @@ def run_sweep(preset_names: list[str], cfg: SweepConfig, overrides: list[str]) -
         if (n := sum(v == s for v in states.values()))) + f"); records in {cfg.results}/")
     if cfg.dry_run:
         for j in jobs:
-            state = states[j["name"]]
+            state, done = found[j["name"]]
             if state == "partial":  # how far a time-boxed job has got, and how long it has to go at its pace
-                state += f" ({found[j['name']][1]}/{j['config']['epochs']} epochs{pace(j, found[j['name']][1])})"
+                state += f" ({done}/{j['config']['epochs']} epochs{pace(j, done)})"
             print(f"  {j['name']:32s} {state:24s} -> {results.record_path(cfg.results, j['row'], j['seed'])}")
         return states
     todo = [j for j in jobs if states[j["name"]] != "done"]
