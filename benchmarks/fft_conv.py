@@ -29,17 +29,26 @@ from actionbind.bench import time_interleaved
 IN, OUT, KERNEL, PAD, SIDE = 6, 32, 9, 4, 50   # the medium encoder's first convolution on Atari frames
 
 
+def spectra(t: torch.Tensor, size: int) -> torch.Tensor:
+    """rfft2 of [N, C, h, w] zero-padded to ``size`` x ``size``, flattened over the frequencies: [N, C, F]."""
+    return torch.fft.rfft2(t, s=(size, size)).flatten(2)
+
+
+def product(xf: torch.Tensor, wf: torch.Tensor) -> torch.Tensor:
+    """Spectral product of frames [B, C, F] and kernels [O, C, F], summed over C: [B, O, F]."""
+    return torch.bmm(xf.permute(2, 0, 1), wf.permute(2, 1, 0)).permute(1, 2, 0)    # [F, B, O] -> [B, O, F]
+
+
+def maps(yf: torch.Tensor, size: int, side: int) -> torch.Tensor:
+    """Output maps [B, O, side, side] from their spectra [B, O, F]: irfft2 and the crop."""
+    y = torch.fft.irfft2(yf.reshape(*yf.shape[:2], size, size // 2 + 1), s=(size, size))   # [B, O, size, size]
+    return y[..., PAD:PAD + side, PAD:PAD + side]
+
+
 def fft_conv2d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, size: int) -> torch.Tensor:
     """``F.conv2d(x, weight, bias, padding=PAD)`` for square frames, computed with FFTs of ``size`` x ``size``."""
-    B, C, H, W = x.shape
-    O = weight.shape[0]
-    m = size // 2 + 1
-    xf = torch.fft.rfft2(x, s=(size, size)).reshape(B, C, size * m)               # [B, C, F]
-    wf = torch.fft.rfft2(weight.flip(-1, -2), s=(size, size)).reshape(O, C, size * m)   # [O, C, F]
-    yf = torch.bmm(xf.permute(2, 0, 1), wf.permute(2, 1, 0))                       # [F, B, O]
-    yf = yf.permute(1, 2, 0).reshape(B, O, size, m)                                # [B, O, size, m]
-    y = torch.fft.irfft2(yf, s=(size, size))[..., PAD:PAD + H, PAD:PAD + W]       # [B, O, H, W]
-    return y + bias[:, None, None]
+    yf = product(spectra(x, size), spectra(weight.flip(-1, -2), size))              # [B, O, F]
+    return maps(yf, size, x.shape[-1]) + bias[:, None, None]                          # [B, O, H, W]
 
 
 def check(sizes: list[int]) -> float:
@@ -93,16 +102,12 @@ def main() -> None:
     print("\nFFT stages alone (forward):")
     print("| size | rfft2 of the frames ms | spectral product ms | irfft2 + crop ms |")
     print("|---|---|---|---|")
-    B = args.batch
     for n in args.sizes:
-        m = n // 2 + 1
-        xf = torch.fft.rfft2(x, s=(n, n)).reshape(B, IN, n * m).permute(2, 0, 1).contiguous()   # [F, B, C]
-        wf = torch.randn(n * m, IN, OUT, dtype=torch.complex64)                                  # [F, C, O]
-        yf = torch.bmm(xf, wf).permute(1, 2, 0).reshape(B, OUT, n, m).contiguous()             # [B, O, n, m]
-        t = time_interleaved({"rfft2": lambda: torch.fft.rfft2(x, s=(n, n)),
-                              "product": lambda: torch.bmm(xf, wf).permute(1, 2, 0).contiguous(),
-                              "irfft2": lambda: torch.fft.irfft2(yf, s=(n, n))[..., PAD:PAD + SIDE, PAD:PAD + SIDE]
-                              .contiguous()},
+        xf = spectra(x, n)                                                                       # [B, C, F]
+        wf = spectra(w.detach().flip(-1, -2), n)                                                 # [O, C, F]
+        yf = product(xf, wf).contiguous()                                                        # [B, O, F]
+        t = time_interleaved({"rfft2": lambda: spectra(x, n), "product": lambda: product(xf, wf).contiguous(),
+                              "irfft2": lambda: maps(yf, n, SIDE).contiguous()},
                              {"rfft2": args.reps, "product": args.reps, "irfft2": args.reps})
         print(f"| {n} | {1e3 * t['rfft2']:.0f} | {1e3 * t['product']:.0f} | {1e3 * t['irfft2']:.0f} |")
 
