@@ -7,8 +7,12 @@ process's minor page faults per step. Run from the repository root:
 
     python benchmarks/allocator_ab.py [--rounds 2] [--steps 5] [--configs small:copy:1024 small:hard:1024 ...]
 
-A config is ``encoder:binding:batch`` (encoders small, medium, large, fwm). A measurement script, not a test:
-the numbers depend on the machine and on what else runs on it.
+A config is ``encoder:binding:batch`` (encoders small, medium, large, fwm) on synthetic inputs, or
+``preset:NAME`` for the training loop's own step on a preset's training data (``data/...``, as collected): the
+process then also holds the dataset, and its heap is laid out as in training, which the synthetic step does not
+reproduce. To compare two versions of the code instead of two modes, run the same child under each checkout's
+sources, e.g. ``PYTHONPATH=OLD_CHECKOUT/src python benchmarks/allocator_ab.py --child preset:cubes-cswm``.
+A measurement script, not a test: the numbers depend on the machine and on what else runs on it.
 """
 
 from __future__ import annotations
@@ -24,8 +28,57 @@ MODES = ("threshold", "heap")
 CONFIGS = ("small:copy:1024", "small:hard:1024", "large:hard:256", "medium:copy:1024", "fwm:soft:256")
 
 
+def measure_preset(name: str, steps: int) -> dict:
+    """One process's measurement of the training loop's step on a preset's data (random batches)."""
+    import resource
+    import time
+
+    import numpy as np
+    import torch
+
+    from actionbind import presets
+    from actionbind.data import training_set
+    from actionbind.models import build_model
+    from actionbind.models.kernels import resolve_kernels, set_kernels
+    from actionbind.precision import resolve_precision, tune_cpu_allocator
+    from actionbind.train import train_step
+
+    allocator = tune_cpu_allocator()
+    cfg = presets.get(presets.TRAIN, name, "train")
+    device = torch.device("cpu")
+    precision = resolve_precision(cfg.precision, device)
+    data = training_set(cfg, device)
+    torch.manual_seed(0)
+    model = build_model(cfg)
+    wanted = cfg.kernels if cfg.kernels != "auto" or model.kernels_engage(cfg.batch_size) else "eager"
+    kernels = resolve_kernels(wanted, device, model.has_compiled_kernels)
+    set_kernels(model, kernels)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, fused=True)
+    scaler = torch.amp.GradScaler("cuda", enabled=False)
+    rng = np.random.default_rng(0)
+
+    def step():
+        idx = torch.from_numpy(rng.choice(len(data), cfg.batch_size, replace=False))
+        perm = torch.from_numpy(rng.permutation(cfg.batch_size))
+        train_step(model, opt, scaler, data.batch(idx), perm, device, precision, sigma=cfg.sigma, hinge=cfg.hinge,
+                   mode=cfg.hinge_mode, joint=cfg.encode_passes == "joint")
+
+    step(), step()
+    faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    times = []
+    for _ in range(steps):
+        t = time.perf_counter()
+        step()
+        times.append(time.perf_counter() - t)
+    faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0) / steps
+    return {"config": f"preset:{name}", "allocator": allocator, "kernels": kernels, "precision": precision,
+            "ms": 1000 * statistics.median(times), "page_faults_per_step": faults}
+
+
 def measure(config: str, steps: int) -> dict:
     """One process's measurement (the allocator mode comes from the environment)."""
+    if config.startswith("preset:"):
+        return measure_preset(config.removeprefix("preset:"), steps)
     import resource
     import time
 

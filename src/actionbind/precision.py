@@ -94,12 +94,15 @@ def tune_cpu_allocator() -> str:
     ``mmap`` and returns them with ``munmap``, so every step page-faults (and zeroes) them again. Modes, from
     ``ACTIONBIND_MALLOC``:
 
-    * ``heap`` (default): no ``mmap`` for any size (``M_MMAP_MAX`` 0) and a 1 GiB trim threshold, so freed
-      blocks of every size are reused. Measured on a 2-core AVX-512 host without AMX, fp32, processes
-      alternated (``benchmarks/allocator_ab.py``): a Cubes hard-attention step at batch 256 5193 -> 3013 ms
-      (0.72 million page faults a step -> 0), Shapes C-SWM at batch 1024 984 -> 806 ms, Shapes hard
-      attention 1195 -> 1165 ms.
-    * ``threshold``: the mmap threshold raised to glibc's maximum (32 MiB) and the same trim threshold; blocks
+    * ``heap`` (default): no ``mmap`` for any size (``M_MMAP_MAX`` 0) and no trimming of the heap's top
+      (``M_TRIM_THRESHOLD`` -1), so freed blocks of every size are reused and the process keeps its peak heap.
+      Measured on a 2-core AVX-512 host without AMX, fp32, processes alternated
+      (``benchmarks/allocator_ab.py``): a Cubes hard-attention step at batch 256 5193 -> 3013 ms (0.72 million
+      page faults a step -> 0), Shapes C-SWM at batch 1024 984 -> 806 ms, Shapes hard attention 1195 -> 1165
+      ms. A finite trim threshold is not enough: at batch 1024 the large encoder frees 1.3-2.6 GB at the heap's
+      top at once, so a 1 GiB threshold gave the memory back and faulted it in again every step (docs/
+      performance.md has the measurement).
+    * ``threshold``: the mmap threshold raised to glibc's maximum (32 MiB) and a 1 GiB trim threshold; blocks
       above 32 MiB (the [256, 32, 50, 50] activations of the Cubes encoder, the Shapes edge tensors at batch
       1024) still page-fault. Measured on an AMX host: a Shapes hard-attention step 223 -> 204 ms (bf16).
     * ``default``: glibc left alone.
@@ -115,11 +118,11 @@ def tune_cpu_allocator() -> str:
         if mode != "default" and sys.platform.startswith("linux"):
             try:
                 libc = ctypes.CDLL("libc.so.6")
-                ok = libc.mallopt(_M_MMAP_THRESHOLD, 32 << 20) == 1 and libc.mallopt(_M_TRIM_THRESHOLD, 1 << 30) == 1
-                if ok:
+                if mode == "heap":
+                    if libc.mallopt(_M_MMAP_MAX, 0) == 1 and libc.mallopt(_M_TRIM_THRESHOLD, -1) == 1:
+                        _allocator_tuning = "glibc mmap_max=0 no_trim"
+                elif libc.mallopt(_M_MMAP_THRESHOLD, 32 << 20) == 1 and libc.mallopt(_M_TRIM_THRESHOLD, 1 << 30) == 1:
                     _allocator_tuning = "glibc mmap_threshold=32MiB trim_threshold=1GiB"
-                    if mode == "heap" and libc.mallopt(_M_MMAP_MAX, 0) == 1:
-                        _allocator_tuning = "glibc mmap_max=0 trim_threshold=1GiB"
             except (OSError, AttributeError):   # not glibc (musl, ...): nothing to tune
                 pass
     return _allocator_tuning
