@@ -28,11 +28,24 @@ MODES = ("threshold", "heap")
 CONFIGS = ("small:copy:1024", "small:hard:1024", "large:hard:256", "medium:copy:1024", "fwm:soft:256")
 
 
-def measure_preset(name: str, steps: int) -> dict:
-    """One process's measurement of the training loop's step on a preset's data (random batches)."""
+def timed(step, steps: int) -> dict:
+    """Median time of ``steps`` calls of ``step`` after 2 warm-up calls, and the minor page faults per call."""
     import resource
     import time
 
+    step(), step()
+    faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    times = []
+    for _ in range(steps):
+        t = time.perf_counter()
+        step()
+        times.append(time.perf_counter() - t)
+    faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0) / steps
+    return {"ms": 1000 * statistics.median(times), "page_faults_per_step": faults}
+
+
+def measure_preset(name: str, steps: int) -> dict:
+    """One process's measurement of the training loop's step on a preset's data (random batches)."""
     import numpy as np
     import torch
 
@@ -63,25 +76,14 @@ def measure_preset(name: str, steps: int) -> dict:
         train_step(model, opt, scaler, data.batch(idx), perm, device, precision, sigma=cfg.sigma, hinge=cfg.hinge,
                    mode=cfg.hinge_mode, joint=cfg.encode_passes == "joint")
 
-    step(), step()
-    faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    times = []
-    for _ in range(steps):
-        t = time.perf_counter()
-        step()
-        times.append(time.perf_counter() - t)
-    faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0) / steps
     return {"config": f"preset:{name}", "allocator": allocator, "kernels": kernels, "precision": precision,
-            "ms": 1000 * statistics.median(times), "page_faults_per_step": faults}
+            **timed(step, steps)}
 
 
 def measure(config: str, steps: int) -> dict:
     """One process's measurement (the allocator mode comes from the environment)."""
     if config.startswith("preset:"):
         return measure_preset(config.removeprefix("preset:"), steps)
-    import resource
-    import time
-
     import torch
 
     from actionbind.bench import model_config, train_step_closure
@@ -94,16 +96,7 @@ def measure(config: str, steps: int) -> dict:
     kernels = "compiled" if build_model(cfg).kernels_engage(int(batch)) else "eager"
     step, _ = train_step_closure(cfg, int(batch), "fp32", kernels)
     torch._dynamo.reset()     # kernels compiled under the FLOP counter stay slow after it: rebuild them (cached)
-    step(), step()
-    faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    times = []
-    for _ in range(steps):
-        t = time.perf_counter()
-        step()
-        times.append(time.perf_counter() - t)
-    faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0) / steps
-    return {"config": config, "allocator": allocator, "kernels": kernels,
-            "ms": 1000 * statistics.median(times), "page_faults_per_step": faults}
+    return {"config": config, "allocator": allocator, "kernels": kernels, **timed(step, steps)}
 
 
 def main() -> None:
