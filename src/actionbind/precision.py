@@ -100,8 +100,8 @@ def tune_cpu_allocator() -> str:
       (``benchmarks/allocator_ab.py``): a Cubes hard-attention step at batch 256 5193 -> 3013 ms (0.72 million
       page faults a step -> 0), Shapes C-SWM at batch 1024 984 -> 806 ms, Shapes hard attention 1195 -> 1165
       ms. A finite trim threshold is not enough: at batch 1024 the large encoder frees 1.3-2.6 GB at the heap's
-      top at once, so a 1 GiB threshold gave the memory back and faulted it in again every step (docs/
-      performance.md has the measurement).
+      top at once, so a 1 GiB threshold gave the memory back and faulted it in again every step
+      (``docs/performance.md`` has the measurement).
     * ``threshold``: the mmap threshold raised to glibc's maximum (32 MiB) and a 1 GiB trim threshold; blocks
       above 32 MiB (the [256, 32, 50, 50] activations of the Cubes encoder, the Shapes edge tensors at batch
       1024) still page-fault. Measured on an AMX host: a Shapes hard-attention step 223 -> 204 ms (bf16).
