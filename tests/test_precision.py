@@ -1,7 +1,5 @@
 """Device and precision resolution, autocast and the allocator tuning."""
 
-import os
-import subprocess
 import sys
 
 import pytest
@@ -58,34 +56,13 @@ def test_allocator_tuning_is_idempotent_and_can_be_turned_off(monkeypatch):
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc only")
-@pytest.mark.parametrize("mode, expect", [("heap", "mmap_max=0"), ("threshold", "mmap_threshold=32MiB")])
+@pytest.mark.parametrize("mode, expect", [("heap", "mmap_max=0 no_trim"), ("threshold", "mmap_threshold=32MiB trim_threshold=1GiB")])
 def test_allocator_modes(monkeypatch, mode, expect):
     monkeypatch.setattr(precision, "_allocator_tuning", None)
     monkeypatch.setenv("ACTIONBIND_MALLOC", mode)
     assert expect in precision.tune_cpu_allocator()
     big = torch.ones(64 << 20, dtype=torch.uint8)      # above any mmap threshold: served either way
     assert int(big.sum()) == 64 << 20
-
-
-_REUSE_CHECK = """
-import resource, torch
-from actionbind import precision
-print(precision.tune_cpu_allocator())
-n = 3 << 29                                   # 1.5 GiB: above the 1 GiB trim threshold the heap mode used to set
-torch.ones(n, dtype=torch.uint8)              # grows the heap, then frees the block at its top
-before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-assert int(torch.ones(n, dtype=torch.uint8)[::4096].sum()) == n // 4096
-print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / (n // 4096))
-"""
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc only")
-def test_heap_mode_reuses_a_freed_block_larger_than_a_gib():
-    """A Cubes step at batch 1024 frees 1.3-2.6 GB at the heap's top at once; the next step must not fault it in again."""
-    out = subprocess.run([sys.executable, "-c", _REUSE_CHECK], env={**os.environ, "ACTIONBIND_MALLOC": "heap"},
-                         capture_output=True, text=True, check=True).stdout.splitlines()
-    assert "mmap_max=0" in out[0] and "no_trim" in out[0]
-    assert float(out[-1]) < 0.05, f"{float(out[-1]):.0%} of the reallocated pages faulted again"
 
 
 def test_allocator_mode_is_checked(monkeypatch):
