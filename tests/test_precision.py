@@ -56,7 +56,8 @@ def test_allocator_tuning_is_idempotent_and_can_be_turned_off(monkeypatch):
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc only")
-@pytest.mark.parametrize("mode, expect", [("heap", "mmap_max=0 no_trim"), ("threshold", "mmap_threshold=32MiB trim_threshold=1GiB")])
+@pytest.mark.parametrize("mode, expect", [("heap", "mmap_max=0 no_trim"),
+                                          ("threshold", "mmap_threshold=32MiB trim_threshold=1GiB")])
 def test_allocator_modes(monkeypatch, mode, expect):
     monkeypatch.setattr(precision, "_allocator_tuning", None)
     monkeypatch.setenv("ACTIONBIND_MALLOC", mode)
