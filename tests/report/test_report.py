@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from actionbind import presets, report, results
-from actionbind.report import tables
+from actionbind.report import figures, tables
 from actionbind.errors import ActionbindError
 
 
@@ -138,3 +138,12 @@ def test_unseen_queries_table(tmp_path):
     text = report.build_report([plain, pong], tmp_path / "figs", "figs")
     assert "## Queries not seen in training" in text and md[2] in text
     assert "## Queries not seen in training" not in report.build_report([plain], tmp_path / "f2", "f2")
+
+
+@pytest.mark.parametrize("binding_seeds,title", [(1, "shapes-hard (1 seed)"), (2, "shapes-hard (2 seeds)")])
+def test_attention_title_counts_the_seeds_summed(tmp_path, monkeypatch, binding_seeds, title):
+    recs = [fake_record("shapes-hard", s, 99.0, binding=0.9 if s < binding_seeds else None) for s in range(3)]
+    seen = []
+    monkeypatch.setattr(figures, "_save", lambda fig, path: seen.append(fig.axes[0].get_title()))
+    figures.plot_attention("shapes-hard", recs, tmp_path / "a.png")
+    assert seen == [title]

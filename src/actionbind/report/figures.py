@@ -87,11 +87,12 @@ def plot_slots(row: str, rec: dict, path: Path) -> None:
 def plot_attention(row: str, recs: list[dict], path: Path) -> None:
     """Attention argmax (columns: slots ordered by their assigned object) against the acted-on object (rows),
     row-normalised, summed over seeds."""
-    total = None
+    total, n = None, 0
     for r in recs:
         b, fit = r["eval"].get("binding"), r["eval"].get("slot_fit")
         if not b or not fit:
             continue
+        n += 1
         conf = np.asarray(b["confusion"], dtype=np.float64)      # [J, K]
         order = list(fit["slot_of_object"]) + [k for k in range(conf.shape[1]) if k not in fit["slot_of_object"]]
         conf = conf[:, order]
@@ -104,7 +105,8 @@ def plot_attention(row: str, recs: list[dict], path: Path) -> None:
     im = ax.imshow(frac, vmin=0, vmax=1, cmap="viridis")
     for (i, j), v in np.ndenumerate(frac):
         ax.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=7, color="w" if v < 0.5 else "k")
-    ax.set(xlabel="attention argmax: slot of object", ylabel="acted-on object", title=f"{row} ({len(recs)} seeds)")
+    seeds = f"{n} seed" + ("" if n == 1 else "s")                 # the seeds summed, not all given
+    ax.set(xlabel="attention argmax: slot of object", ylabel="acted-on object", title=f"{row} ({seeds})")
     fig.colorbar(im, ax=ax, fraction=0.046)
     _save(fig, path)
 
