@@ -73,6 +73,9 @@ def test_pong_collect_train_eval(tmp_path):
     assert "paper: pong-cswm" in p.stdout
     res = json.loads((tmp_path / "runs/pong/eval.json").read_text())
     assert res["dedup"] == "mask" and res["episodes"] == 6 and "duplicate_pairs" in res["horizons"]["1"]
+    # the authors' rank-1 correction beside the mask: a mask hit is always a rank-1 hit, not the other way round
+    for h in ("1", "5", "10"):
+        assert res["horizons"][h]["dedup_rank1"]["hits@1"] >= res["horizons"][h]["hits@1"]
     assert res["unseen_in"] == "data/pong-train.h5" and res["horizons"]["1"]["unseen"]["queries"] <= 6  # eval_unseen
     # `eval` takes the run's own dedup (mask), not the grid worlds' none, and can score the unseen queries apart
     p = run("eval", "runs/pong", "--unseen-in", "data/pong-train.h5", "--horizons", "1", "5", cwd=tmp_path)

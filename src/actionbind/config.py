@@ -142,7 +142,8 @@ class TrainConfig:
     hinge: float = 1.0
     """Margin gamma of the negative hinge."""
     hinge_mode: Literal["per_slot", "slot_mean"] = "per_slot"
-    """per_slot: hinge on each slot's distance (the paper's code, Table 1); slot_mean: hinge on the mean (C-SWM)."""
+    """per_slot: hinge on each slot's distance (the paper's grid-world code); slot_mean: hinge on the slot-mean
+    distance (C-SWM, and the code that made and trained on the Atari data; the Atari and pick-and-place presets)."""
     encode_passes: Literal["separate", "joint"] = "separate"
     """separate: o_t and o_t+1 in two encoder passes, each with its own BatchNorm batch statistics (the papers'
     code); joint: one pass over both, so train-mode statistics match what eval mode sees. On pick-and-place

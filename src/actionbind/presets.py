@@ -65,7 +65,7 @@ def _model(binding: str, encoder: str) -> ModelConfig:
 def _atari(game: str, binding: str) -> TrainConfig:
     slots = {"pong": 3, "spaceinvaders": 5}[game]
     return TrainConfig(train_data=f"data/{game}-train.h5", eval_data=(f"data/{game}-test.h5",), env=game,
-                       action_encoding="onehot", eval_dedup="mask", eval_unseen=True,
+                       action_encoding="onehot", eval_dedup="mask", eval_unseen=True, hinge_mode="slot_mean",
                        model=ModelConfig(binding=binding, encoder="medium", in_channels=6, num_slots=slots,
                                          embed_dim=4, action_dim=6))
 

@@ -70,6 +70,33 @@ def test_collector_discards_a_lost_life():
         env.close()
 
 
+@needs_ale
+@pytest.mark.parametrize("lost_at,kept", [(9, True), (8, False), (0, False)])
+def test_life_lost_on_the_last_recorded_step_keeps_the_episode(monkeypatch, lost_at, kept):
+    """The original collector appends a recorded step before it checks the step's lost life, so a life lost on
+    the 10th recorded step (t = 9) keeps the episode; one lost on an earlier step discards it."""
+    import actionbind.data.atari as atari
+
+    real, calls = atari.discard_reason, []
+
+    def lose_a_life_at(game, phase, reward, lives, terminated, truncated):
+        if phase == "recording":
+            calls.append(len(calls))
+            if calls[-1] == lost_at:
+                lives = 2
+        return real(game, phase, reward, lives, terminated, truncated)
+
+    monkeypatch.setattr(atari, "discard_reason", lose_a_life_at)
+    env = make_atari_env("spaceinvaders")
+    try:
+        out = collect_episode(env, "spaceinvaders", SpaceInvadersSweeper(), np.random.default_rng(0))
+    finally:
+        env.close()
+    assert isinstance(out, AtariEpisode) is kept
+    if not kept:
+        assert out == "recording_life_lost" and len(calls) == lost_at + 1
+
+
 # -- one episode: frame and RAM bookkeeping ------------------------------------------------------------------
 
 @needs_ale

@@ -7,8 +7,10 @@ One episode (protocol §A2):
     2. ``b`` burn-in steps with the epsilon-greedy warm-start policy (eps = 0.5). Only the last two
        screens are kept.
     3. 10 recorded steps of uniformly random actions.
-    4. Discard rules, see :func:`discard_reason`. A discarded episode is not stored; collection goes on
-       until the split is full.
+    4. Discard rules, see :func:`discard_reason`, after every burn-in step and the first nine recorded
+       steps. The tenth recorded step is kept whatever its outcome (a Space Invaders life lost on it keeps
+       the episode), as in the collector that made the paper's data. A discarded episode is not stored;
+       collection goes on until the split is full.
 
 Stored per episode (one :class:`~actionbind.data.hdf5.EpisodeWriter` file, ``frame_layout="CHW"``,
 ``frame_stack=2``, ``frame_order="prev,cur"``)::
@@ -119,10 +121,12 @@ def collect_episode(env, game: str, policy: WarmStartPolicy, rng: np.random.Gene
     screens = [prev, screen]          # f[0], f[1]: after burn-in steps b-1 and b
     rams = [ram]                      # ram[0]: the RAM of obs_0
     actions = rng.integers(NUM_ACTIONS, size=STEPS)  # int64 [10], uniformly random
-    for a in actions:
+    for t, a in enumerate(actions):
         screen, reward, terminated, truncated, _ = env.step(int(a))
+        # The last recorded step is stored whatever its outcome: the original collector appends a step before
+        # it looks at the step's end or lost life, so an episode that is complete at that point is kept.
         reason = discard_reason(game, "recording", reward, ale.lives(), terminated, truncated)
-        if reason:
+        if reason and t < STEPS - 1:
             return reason
         screens.append(screen)
         rams.append(ale.getRAM())

@@ -65,6 +65,11 @@ def rollout_all(model: WorldModel, z0: torch.Tensor, actions: torch.Tensor, hori
     return preds
 
 
+ALSO_DEDUP = {"mask": "rank1", "rank1": "mask"}
+"""Where a state-id dedup rule is used (Atari), each horizon also holds the other one's metrics as
+``dedup_<rule>``: ``mask`` (the paper's wording) beside ``rank1`` (the authors' ranking code)."""
+
+
 def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] = (1, 5, 10),
              ks: Sequence[int] = (1, 5, 10), dedup: str = "none", ties: str = "optimistic", negatives: int = 0,
              correlation: bool = True, batch: int = 1000, device: str = "auto", precision: str = "fp32",
@@ -121,12 +126,16 @@ def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlatio
                      "device": str(dev), "horizons": {}}
     if unseen_in:
         results["unseen_in"] = str(unseen_in)
+    also = ALSO_DEDUP.get(dedup)
     for h in horizons:
         ids = ids_all[:, h] if ids_all is not None else None
         ranks = positive_ranks(z_all[:, h], preds[h], ids=ids, dedup=dedup, ties=ties, negatives=negatives)
         res = ranking_metrics(ranks, ks)
         if ids is not None:
             res["duplicate_pairs"] = duplicate_pairs(ids)
+        if also:                                   # the other dedup rule, over all queries, for comparison
+            res[f"dedup_{also}"] = ranking_metrics(
+                positive_ranks(z_all[:, h], preds[h], ids=ids, dedup=also, ties=ties, negatives=negatives), ks)
         if seen is not None:                       # ranked among all candidates, averaged over unseen queries
             keep = ~seen[h]
             res["unseen"] = {"queries": int(keep.sum()), **(ranking_metrics(ranks[keep], ks) if keep.any() else {})}
