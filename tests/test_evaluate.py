@@ -113,3 +113,53 @@ def test_evaluate_run_passes_every_eval_file(tmp_path, monkeypatch):
     (tmp_path / "grid/config.json").write_text(json.dumps(old))
     assert runs.load_config(tmp_path / "grid")[0].eval_data == (str(files[0]),)
     assert replace(grid, eval_data="").eval_data == ()
+
+
+@pytest.fixture(scope="module")
+def pong_hard_run(tmp_path_factory):
+    pytest.importorskip("ale_py")
+    from actionbind import presets
+    from actionbind.data.atari import collect_atari
+
+    d = tmp_path_factory.mktemp("pong")
+    collect_atari("pong", d, train=12, valid=0, test=8, progress=False)
+    cfg = replace(presets.get(presets.TRAIN, "pong-hard", "train"), train_data=str(d / "pong-train.h5"),
+                  eval_data=(), epochs=1, batch_size=60, precision="fp32", kernels="eager",
+                  out_dir=str(d / "runs"))
+    return train(cfg, preset="pong-hard", progress=False), d / "pong-test.h5"
+
+
+def test_atari_binding_reads_the_objects_from_the_ram(pong_hard_run):
+    """Atari: each slot is fitted to the RAM positions of the agent's paddle, the ball and the computer's paddle;
+    binding is the share of transitions whose attention argmax is the agent paddle's slot."""
+    from actionbind.envs.atari import ram_positions
+
+    run_dir, data = pong_hard_run
+    res = evaluate(run_dir, data, save=False)
+    ep = load_episodes(data)
+    model, cfg = load_model(run_dir)
+    frames = torch.from_numpy(ep.frames)                                     # [E, T+2, 3, 50, 50] uint8
+    E, T = ep.actions.shape
+    obs = torch.cat([frames[:, :-1], frames[:, 1:]], 2)                      # [E, T+1, 6, 50, 50] prev, cur
+    with torch.no_grad():
+        z = model.encode(obs.reshape(E * (T + 1), 6, 50, 50)).reshape(E, T + 1, 3, 4)
+        acts = torch.from_numpy(encode_actions(ep, "onehot"))               # [E, T, 6]
+        alpha = torch.stack([model.attention_weights(z[:, t], acts[:, t]) for t in range(T)], 1)
+    pos = ram_positions("pong", ep.extras["ram"])                            # [E, T+1, 3, 2]
+    r2 = slot_object_fit(z.reshape(-1, 3, 4).numpy(), pos.reshape(-1, 3, 2))
+    fit = res["slot_fit"]
+    assert fit["objects"] == ["agent paddle", "ball", "computer paddle"]
+    assert fit["slot_of_object"] == assign_slots(r2).tolist()
+    np.testing.assert_allclose(fit["r2_assigned"], [r2[k, j] for j, k in enumerate(fit["slot_of_object"])],
+                               rtol=1e-9)
+    agent_slot = fit["slot_of_object"][0]
+    assert res["binding"]["accuracy"] == pytest.approx((alpha.argmax(-1) == agent_slot).double().mean().item(),
+                                                       abs=1e-12)
+    assert np.asarray(res["binding"]["confusion"])[1:].sum() == 0            # every action moves the agent
+    # the rank-1 rule beside the run's mask, and the words `actionbind eval` prints
+    from actionbind.report.tables import format_eval
+
+    res = evaluate(run_dir, data, save=False, dedup="mask")
+    assert "dedup_rank1" in res["horizons"]["1"]
+    text = format_eval("pong-hard", res, "pong-hard")
+    assert "dedup rank1" in text and "agent paddle" in text and "on the agent's slot" in text

@@ -9,7 +9,7 @@ from PIL import Image
 
 from actionbind.envs.atari import (
     ACTION_MEANINGS, GAMES, EpsilonGreedy, PongTracker, SpaceInvadersSweeper, UniformRandom, make_atari_env,
-    preprocess_frame, warmstart_policy,
+    preprocess_frame, ram_positions, warmstart_policy,
 )
 from actionbind.errors import ActionbindError
 
@@ -180,3 +180,35 @@ def test_sweeper_scores_before_game_over():
         assert done and 250 <= score <= 800
     finally:
         env.close()
+
+
+# -- objects located by the RAM (binding analysis) ------------------------------------------------------------
+
+def test_ram_positions_read_the_addresses():
+    pos = ram_positions("pong", np.stack([ram_with(r51=120, r54=90, r49=70, r50=60), ram_with(r51=40)]))
+    assert [o.name for o in GAMES["pong"].objects] == ["agent paddle", "ball", "computer paddle"]
+    np.testing.assert_array_equal(pos[0], [[120, 0], [90, 70], [60, 0]])     # (row, column); untracked axis 0
+    assert np.isnan(pos[1, 1]).all() and pos[1, 0, 0] == 40                  # no ball in play: off the screen
+    si = ram_positions("spaceinvaders", ram_with(r28=77)[None])
+    assert si.shape == (1, 1, 2) and si[0, 0].tolist() == [0, 77]
+    with pytest.raises(ActionbindError, match="128"):
+        ram_positions("pong", np.zeros((3, 64), np.uint8))
+
+
+@needs_ale
+def test_agent_position_follows_the_agents_actions():
+    """The first object of each game is the one its actions move: RIGHT/LEFT change its RAM position."""
+    for game, axis, moves in (("pong", 0, (2, 3)), ("spaceinvaders", 1, (2, 3))):
+        env = make_atari_env(game)
+        try:
+            env.reset(seed=0)
+            for _ in range(60):                               # past Space Invaders' frozen start
+                env.step(0)
+            seen = []
+            for a in moves:
+                for _ in range(8):
+                    env.step(a)
+                seen.append(ram_positions(game, env.unwrapped.ale.getRAM())[0, axis])
+            assert seen[0] != seen[1], game
+        finally:
+            env.close()

@@ -41,6 +41,22 @@ def test_fit_of_a_static_object_is_nan():
     assert np.isnan(slot_object_fit(z, pos)).all()
 
 
+def test_fit_leaves_out_frames_where_an_object_is_off_the_screen(rng):
+    """Slot 0 is affine in object 0's position on the frames where it is known; the NaN frames (the Pong ball
+    between points) carry garbage embeddings that a fit over them would have to explain."""
+    M = 300
+    pos = rng.normal(size=(M, 2, 2))
+    z = np.stack([pos[:, 0] @ np.array([[2.0, 0.5], [0.0, 1.0]]) + 1.0, rng.normal(size=(M, 2))], 1)  # [M, 2, 2]
+    off = rng.random(M) < 0.3
+    z[off, 0] = 50 * rng.normal(size=(off.sum(), 2))
+    pos[off, 0] = np.nan
+    r2 = slot_object_fit(z, pos)
+    assert r2[0, 0] == pytest.approx(1.0, abs=1e-9)
+    np.testing.assert_allclose(r2[:, 1], slot_object_fit(z, pos[:, 1:])[:, 0], rtol=1e-12)  # all frames
+    pos[:, 1] = np.nan                                    # never on the screen: no fit
+    assert np.isnan(slot_object_fit(z, pos)[:, 1]).all()
+
+
 def test_assignment_is_the_brute_force_optimum(rng):
     for _ in range(20):
         K, J = 5, int(rng.integers(1, 6))

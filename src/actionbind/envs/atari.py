@@ -49,6 +49,16 @@ SCREEN_SHAPE = (210, 160, 3)
 
 
 @dataclass(frozen=True)
+class RamObject:
+    """An object whose screen position the RAM holds (protocol §A3's addresses), for the binding analysis."""
+
+    name: str
+    row: int | None                   # RAM address of its vertical position (None: not tracked)
+    col: int | None                   # RAM address of its horizontal position (None: not tracked)
+    absent_if_zero: int | None = None  # RAM address that reads 0 while the object is off the screen
+
+
+@dataclass(frozen=True)
 class AtariGame:
     """The fixed settings of one game (protocol §A1, §A2 and §A4)."""
 
@@ -58,13 +68,34 @@ class AtariGame:
     crop_rows: tuple[int, int]        # frame[crop_rows[0]:crop_rows[1]], all 160 columns kept
     burnin: tuple[int, int]           # burn-in length b = rng.integers(lo, hi), hi exclusive
     start_lives: int                  # ale.lives() at reset (Pong reports 0 throughout)
+    objects: tuple[RamObject, ...] = ()  # objects the RAM locates; the first is the agent every action moves
 
 
 GAMES: dict[str, AtariGame] = {
-    "pong": AtariGame("pong", "ALE/Pong-v5", frameskip=4, crop_rows=(35, 190), burnin=(58, 100), start_lives=0),
+    "pong": AtariGame("pong", "ALE/Pong-v5", frameskip=4, crop_rows=(35, 190), burnin=(58, 100), start_lives=0,
+                      objects=(RamObject("agent paddle", row=51, col=None), RamObject("ball", row=54, col=49,
+                               absent_if_zero=54), RamObject("computer paddle", row=50, col=None))),
     "spaceinvaders": AtariGame("spaceinvaders", "ALE/SpaceInvaders-v5", frameskip=3, crop_rows=(30, 200),
-                               burnin=(50, 300), start_lives=3),
+                               burnin=(50, 300), start_lives=3, objects=(RamObject("agent cannon", row=None, col=28),)),
 }
+
+
+def ram_positions(game: str, ram: np.ndarray) -> np.ndarray:
+    """Positions of the game's RAM objects: ram uint8 [..., 128] -> float64 [..., J, 2] (row, column) in RAM
+    units. An axis the RAM does not track is 0 (a constant, so it adds nothing to a fit); an object off the
+    screen (the ball between points) is NaN."""
+    ram = np.asarray(ram)
+    if ram.shape[-1:] != (128,):
+        raise ActionbindError(f"ram_positions expects [..., 128] RAM bytes, got shape {ram.shape}")
+    objects = get_game(game).objects
+    out = np.zeros((*ram.shape[:-1], len(objects), 2))
+    for j, obj in enumerate(objects):
+        for c, addr in enumerate((obj.row, obj.col)):
+            if addr is not None:
+                out[..., j, c] = ram[..., addr]
+        if obj.absent_if_zero is not None:
+            out[ram[..., obj.absent_if_zero] == 0, j] = np.nan
+    return out
 
 
 def get_game(game: str) -> AtariGame:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
@@ -112,8 +113,7 @@ def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlatio
         check_data(cfg, unseen_in, "train")
         seen = seen_queries(load_episodes(unseen_in), ep, horizons)                # {h: bool [E]}
     ids_all = paths.state_ids
-    positions = ep.extras.get("positions")                             # grid worlds: [E, T+1, J, 2]
-    raw_actions = ep.actions                                           # [E, T]
+    objects = tracked_objects(ep)
     del ep
 
     with tqdm(total=paths.num_episodes * (paths.steps + 1), desc=f"encode {Path(data).name}", unit=" frames",
@@ -142,8 +142,8 @@ def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlatio
         results["horizons"][str(h)] = res
     if correlation:
         results["slot_correlation"] = slot_correlation(z_all.reshape(-1, *z_all.shape[2:]).numpy())
-    if positions is not None and positions.shape[2] <= model.cfg.num_slots:
-        results.update(slot_binding(model, z_all, paths.actions, positions, raw_actions, batch, dev, prec))
+    if objects is not None and objects.positions.shape[2] <= model.cfg.num_slots:
+        results.update(slot_binding(model, z_all, paths.actions, objects, batch, dev, prec))
     results["seconds"] = time.perf_counter() - t0
     results["cpu_seconds"] = runs.cpu_seconds() - c0
     results["encode_seconds"] = t_enc
@@ -161,20 +161,46 @@ def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlatio
     return results
 
 
+@dataclass(frozen=True)
+class TrackedObjects:
+    """The ground truth of the binding analysis, read from an eval dataset (never given to a model)."""
+
+    positions: np.ndarray       # float [E, T+1, J, 2] (row, column) of each object; NaN while off the screen
+    acted: np.ndarray           # int [E, T]: the object each recorded action acts on
+    names: tuple[str, ...]      # [J]
+
+
+def tracked_objects(ep) -> TrackedObjects | None:
+    """Objects of a grid-world dataset (its ``positions``; action ``a`` moves object ``a // 4``) or of an Atari
+    one (positions read from the RAM, :func:`actionbind.envs.atari.ram_positions`; every action moves the
+    agent, object 0); None for data that locate no object."""
+    if "positions" in ep.extras:
+        pos = ep.extras["positions"]                                   # [E, T+1, J, 2]
+        return TrackedObjects(pos, ep.actions // 4, tuple(f"object {j}" for j in range(pos.shape[2])))
+    game = ep.attrs.get("game")
+    if "ram" in ep.extras and game:
+        from actionbind.envs.atari import get_game, ram_positions
+
+        names = tuple(o.name for o in get_game(game).objects)
+        return TrackedObjects(ram_positions(game, ep.extras["ram"]), np.zeros_like(ep.actions), names)
+    return None
+
+
 @torch.no_grad()
-def slot_binding(model: WorldModel, z_all: torch.Tensor, actions: torch.Tensor, positions: np.ndarray,
-                 raw_actions: np.ndarray, batch: int, device, precision: str, sample: int = 256) -> dict:
+def slot_binding(model: WorldModel, z_all: torch.Tensor, actions: torch.Tensor, objects: TrackedObjects,
+                 batch: int, device, precision: str, sample: int = 256) -> dict:
     """Which object each slot tracks, and (soft/hard attention) whether the attention picks it.
 
     ``slot_fit``: per slot, the object it is assigned to (one-to-one, by the R^2 of a linear fit of the
-    object's position from the slot over every eval frame) and that R^2. ``binding``: over every eval
-    transition, the fraction whose attention argmax is the acted-on object's slot (grid worlds: object
-    ``a // 4``), the mean weight on it, the confusion matrix, and ``tracked_accuracy`` (the same fraction,
-    counting only slots that also track their object). ``sample``: embeddings and positions of a
-    fixed random subset of frames, for the report's figures."""
+    object's position from the slot over every eval frame where the object is on the screen) and that R^2,
+    with the objects' names. ``binding``: over every eval transition, the fraction whose attention argmax is
+    the acted-on object's slot (grid worlds: object ``a // 4``; Atari: the agent, so the share of transitions
+    whose attention goes to the agent's slot), the mean weight on it, the confusion matrix, and
+    ``tracked_accuracy`` (the same fraction, counting only slots that also track their object). ``sample``:
+    embeddings and positions of a fixed random subset of frames, for the report's figures."""
     E, T1, K, D = z_all.shape
     z = z_all.reshape(E * T1, K, D).numpy()                            # [M, K, D]
-    pos = positions.reshape(E * T1, *positions.shape[2:])              # [M, J, 2]
+    pos = objects.positions.reshape(E * T1, *objects.positions.shape[2:])  # [M, J, 2]
     r2 = slot_object_fit(z, pos)                                       # [K, J]
     slot_of_object = assign_slots(r2)                                  # [J]
     J = len(slot_of_object)
@@ -183,7 +209,7 @@ def slot_binding(model: WorldModel, z_all: torch.Tensor, actions: torch.Tensor, 
         object_of_slot[int(k)] = j
     fit = {"object_of_slot": object_of_slot, "slot_of_object": slot_of_object.tolist(),
            "r2_assigned": [float(r2[k, j]) for j, k in enumerate(slot_of_object)],
-           "r2": np.round(r2, 4).tolist()}
+           "r2": np.round(r2, 4).tolist(), "objects": list(objects.names)}
     pick = np.random.default_rng(0).choice(len(z), size=min(sample, len(z)), replace=False)
     out = {"slot_fit": fit, "sample": {"z": np.round(z[pick], 4).tolist(), "positions": pos[pick].tolist()}}
     if model.attention is not None:
@@ -193,7 +219,7 @@ def slot_binding(model: WorldModel, z_all: torch.Tensor, actions: torch.Tensor, 
                 with autocast(device, precision):
                     w = model.attention_weights(z_all[s:s + batch, t].to(device), actions[s:s + batch, t].to(device))
                 alpha[s:s + batch, t] = w.float().cpu()                # [b, K]
-        acted = (raw_actions // 4).reshape(-1)                         # [E*T] grid worlds: object a // 4
+        acted = objects.acted.reshape(-1)                              # [E*T]
         if acted.max() < J:
             b = binding_accuracy(alpha.reshape(-1, K).numpy(), acted, slot_of_object)
             b["tracked_accuracy"] = tracked_accuracy(b["confusion"], slot_of_object, fit["r2_assigned"])

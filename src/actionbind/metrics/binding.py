@@ -33,11 +33,26 @@ MAX_EXHAUSTIVE = 9
 def slot_object_fit(z: np.ndarray, positions: np.ndarray) -> np.ndarray:
     """R^2 of a linear fit of object j's position from slot k's embedding: z [M, K, D], positions [M, J, P] ->
     [K, J] in float64 (1: the slot is an affine function of the position; <= 0: no better than the mean).
-    An object that never moves (zero position variance) gets NaN."""
+    A frame where an object's position holds NaN (the object is off the screen) is left out of that object's
+    fit. An object that never moves (zero position variance) gets NaN."""
     z = np.asarray(z, dtype=np.float64)
     pos = np.asarray(positions, dtype=np.float64)
     if z.ndim != 3 or pos.ndim != 3 or len(z) != len(pos):
         raise ValueError(f"expected z [M, K, D] and positions [M, J, P] with one M, got {z.shape} and {pos.shape}")
+    M, K, _ = z.shape
+    J = pos.shape[1]
+    seen = np.isfinite(pos).all(2)                              # [M, J]
+    if seen.all():
+        return _fit_r2(z, pos)
+    r2 = np.full((K, J), np.nan)
+    for j in range(J):
+        if seen[:, j].sum() > 1:
+            r2[:, j] = _fit_r2(z[seen[:, j]], pos[seen[:, j], j:j + 1])[:, 0]
+    return r2
+
+
+def _fit_r2(z: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """:func:`slot_object_fit` over frames where every position is known: z [M, K, D], pos [M, J, P] -> [K, J]."""
     M, K, _ = z.shape
     J = pos.shape[1]
     y = pos - pos.mean(0, keepdims=True)                        # [M, J, P]

@@ -288,10 +288,30 @@ def format_eval(name: str, result: dict, preset: str = "") -> str:
     unseen = {h: r["unseen"] for h, r in result["horizons"].items() if "hits@1" in r.get("unseen", {})}
     if unseen:
         rows[f"{name}, queries unseen in train"] = {"horizons": unseen}
+    also = {h: r[k] for h, r in result["horizons"].items() for k in r if k.startswith("dedup_")}
+    if also:
+        rule = next(k for r in result["horizons"].values() for k in r if k.startswith("dedup_"))[6:]
+        rows[f"{name}, dedup {rule}"] = {"horizons": also}
     paper = presets.paper_row(preset) if preset else None
     if paper:
         rows[f"paper: {presets.paper_preset(preset)}"] = paper
-    return format_table(rows, [int(h) for h in result["horizons"]])
+    return "\n".join([format_table(rows, [int(h) for h in result["horizons"]]), *binding_lines(result)])
+
+
+def binding_lines(result: dict) -> list[str]:
+    """The slot fit and binding of an evaluation in words: each object's R² in its assigned slot and where the
+    attention goes (nothing where the data locate no object)."""
+    fit, b = result.get("slot_fit"), result.get("binding")
+    if not fit:
+        return []
+    names = fit.get("objects") or [f"object {j}" for j in range(len(fit["slot_of_object"]))]
+    cells = [f"{n} {r2:.2f} (slot {k})" for n, r2, k in zip(names, fit["r2_assigned"], fit["slot_of_object"])]
+    out = ["slot fit, R² of each object's position in its assigned slot: " + ", ".join(cells)]
+    if b:
+        moved = "the agent's slot" if names[0].startswith("agent") else "the moved object's slot"
+        out.append(f"binding: attention argmax on {moved} in {100 * b['accuracy']:.1f}% of transitions "
+                   f"(mean weight {b['mean_weight']:.2f})")
+    return out
 
 
 def format_result(name: str, result: dict, preset: str, kind: str) -> str:
