@@ -8,8 +8,8 @@ import sys
 import pytest
 
 
-def run(*args, cwd, ok=True):
-    env = dict(os.environ, PYTHONWARNINGS="ignore")
+def run(*args, cwd, ok=True, env=None):
+    env = dict(env if env is not None else os.environ, PYTHONWARNINGS="ignore")
     p = subprocess.run([sys.executable, "-m", "actionbind.cli", *args], cwd=cwd, capture_output=True, text=True,
                        env=env, timeout=600)
     if ok:
@@ -32,8 +32,12 @@ def test_collect_train_eval(data_dir, preset):
             "--batch-size", "100", "--run-name", preset, cwd=d)
     assert "run folder: runs/" + preset in p.stdout
     assert "1-step H@1" in p.stdout and "paper: " + preset in p.stdout
-    p = run("eval", f"runs/{preset}", "--negatives", "10", "--ks", "1", "2", "--embeddings", f"{preset}.npz", cwd=d)
-    res = json.loads(p.stdout[: p.stdout.rindex("}") + 1])
+    p = run("eval", f"runs/{preset}", "--negatives", "10", "--ks", "1", "2", "--embeddings", f"{preset}.npz",
+            "--json", f"{preset}.json", cwd=d)
+    assert len(p.stdout.splitlines()) < 12 and "1-step H@1" in p.stdout   # the table, not the JSON
+    assert f"results: runs/{preset}/eval.json and {preset}.json" in p.stdout
+    res = json.loads((d / f"{preset}.json").read_text())
+    assert res == json.loads((d / f"runs/{preset}/eval.json").read_text())
     assert {"hits@1", "hits@2", "mrr", "duplicate_pairs"} == set(res["horizons"]["5"]) and res["negatives"] == 10
     assert (d / f"{preset}.npz").exists()
 

@@ -52,8 +52,8 @@ def snapshot(root):
 
 CASES = [
     # collect
-    (["collect", "nope"], 1, "unknown collect preset 'nope'"),
-    (["collect"], 1, "needs a preset name first"),
+    (["collect", "nope"], 2, "unknown collect preset 'nope'"),
+    (["collect"], 2, "needs a preset name first"),
     (["collect", "shapes-train", "--episodes", "0", "--out", "x.h5"], 1, "--episodes must be a positive number"),
     (["collect", "shapes-train", "--episodes", "-3", "--out", "x.h5"], 1, "--episodes must be a positive number"),
     (["collect", "shapes-train", "--workers", "0", "--out", "x.h5"], 1, "--workers must be a positive number"),
@@ -68,8 +68,8 @@ CASES = [
     (["collect", "pickplace-train", "--transitions", "0", "--out", "p.h5"], 1, "--transitions must be a positive"),
     (["collect", "pickplace-demos-wall", "--task", "castle", "--out", "p.h5"], 1, "--task must be one of"),
     # train
-    (["train", "nope"], 1, "unknown train preset 'nope'"),
-    (["train"], 1, "needs a preset name first"),
+    (["train", "nope"], 2, "unknown train preset 'nope'"),
+    (["train"], 2, "needs a preset name first"),
     (["train", "shapes-hard", "--train-data", "missing.h5"], 1, "train data missing.h5: no such file"),
     (["train", "shapes-hard", "--train-data", "data/train.h5", "--eval-data", "missing.h5"], 1,
      "eval data missing.h5: no such file"),
@@ -103,11 +103,17 @@ CASES = [
     (["train", "shapes-hard", "--train-data", "data/train.h5", "--eval-data", "data/eval.h5", "--run-name", "hard", "--out-dir", "runs"], 1,
      "already holds a run"),
     (["train", "--resume", "runs/nowhere"], 1, "not a run folder"),
-    (["train", "--resume"], 1, "usage: actionbind train --resume RUN_DIR"),
+    (["train", "--resume"], 2, "usage: actionbind train --resume RUN_DIR"),
+    (["train", "--resume", RUN, "--epochs", "2"], 2, "'--epochs 2' cannot change it"),
+    (["train", "shapes-herd"], 2, "did you mean 'shapes-hard'?"),
+    (["trian", "shapes-hard"], 2, "did you mean 'train'?"),
     (["train", "shapes-hard", "--train-data", "data/train.h5", "--eval-data", "data/eval.h5", "--track"], 1, "[track]"),
     # eval
     (["eval", "runs/nowhere"], 1, "not a run folder"),
-    (["eval"], 1, "usage: actionbind eval RUN_DIR"),
+    (["eval"], 2, "usage: actionbind eval RUN_DIR"),
+    (["eval", "--pretrained"], 2, "--pretrained needs a row name"),
+    (["eval", "--pretrained", "shapes-herd"], 1, "no trained model of row 'shapes-herd'"),
+    (["eval", f"{RUN}/model.safetensors"], 1, "not an actionbind model file"),
     (["eval", RUN, "--horizons", "0"], 1, "--horizons must be integers >= 1"),
     (["eval", RUN, "--ks", "0"], 1, "--ks must be integers >= 1"),
     (["eval", RUN, "--negatives", "-1"], 1, "--negatives must be a number >= 0"),
@@ -119,8 +125,8 @@ CASES = [
     (["eval", RUN, "--weights", "nope.safetensors"], 1, "not found"),
     (["eval", RUN, "--horizons", "20"], 1, "episodes have 10 steps, the evaluation rolls out 20"),
     # sweep
-    (["sweep"], 1, "needs training presets first"),
-    (["sweep", "nope"], 1, "unknown train preset 'nope'"),
+    (["sweep"], 2, "needs training presets first"),
+    (["sweep", "nope"], 2, "unknown train preset 'nope'"),
     (["sweep", "shapes-hard", "--seeds", "x"], 1, "--seeds: cannot read 'x'"),
     (["sweep", "shapes-hard", "--seed", "3"], 1, "--seed is set by the sweep itself"),
     (["sweep", "shapes-hard", "--jobs", "99", "--train-data", "data/train.h5", "--eval-data", "data/eval.h5"], 1,
@@ -130,7 +136,7 @@ CASES = [
     (["sweep", "shapes-hard", "--epochs", "0", "--train-data", "data/train.h5"], 1, "--epochs must be a positive"),
     (["sweep", "shapes-hard", "--no-such-flag", "1"], 1, "do not parse"),
     # overlap
-    (["overlap", "data/train.h5"], 1, "usage: actionbind overlap TRAIN.h5 DATA.h5"),
+    (["overlap", "data/train.h5"], 2, "usage: actionbind overlap TRAIN.h5 DATA.h5"),
     (["overlap", "data/train.h5", "missing.h5"], 1, "dataset not found: missing.h5"),
     (["overlap", "data/train.h5", "data/notes.txt"], 1, "not a readable HDF5 file"),
     (["overlap", "data/train.h5", "data/cubes.h5"], 1, "not splits of one environment"),
@@ -159,7 +165,7 @@ def test_bad_input(base, tmp_path, monkeypatch, capsys, args, code, message):
     assert rc == code, err
     assert message in err, err
     assert "Traceback" not in err
-    if code == 1:
+    if code == 1 or err.startswith("actionbind"):   # ours, not tyro's usage screen
         assert len([line for line in err.splitlines() if line.strip()]) == 1, err    # one line
     assert snapshot(work) == before            # nothing created, nothing changed
 
@@ -185,7 +191,7 @@ def test_a_live_owner_blocks_a_second_writer_and_a_stale_lock_is_taken_over(base
         assert f"is in use by process {owner.pid}" in err and "--no-save" in err
         assert snapshot(work) == before
         assert main(["eval", RUN, "--no-save", "--negatives", "5"]) == 0   # reads a live run, writes nothing
-        assert '"horizons"' in capsys.readouterr().out
+        assert "1-step H@1" in capsys.readouterr().out
         assert snapshot(work) == before
         assert main(["train", "--resume", RUN]) == 1                   # a second writer fails at once
         assert f"is in use by process {owner.pid}" in capsys.readouterr().err

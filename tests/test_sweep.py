@@ -7,7 +7,7 @@ import time
 import pytest
 from safetensors.torch import load_file
 
-from actionbind import results, sweep
+from actionbind import results, sweep, zoo
 from actionbind.config import train_config_from_dict
 from actionbind.errors import ActionbindError
 from actionbind.train import train
@@ -76,6 +76,10 @@ def test_sweep_runs_records_and_skips(work):
         assert ("binding" in rec["eval"]) == (preset == "shapes-hard")
         assert rec["train_cpu_seconds"] == pytest.approx(sum(e["cpu_seconds"] for e in rec["epochs"]))
         assert rec["train_cpu_seconds"] > 0 and rec["eval_cpu_seconds"] > 0
+        # the weights outlive the run folder: shipped to the zoo, named by hash, with their own evaluation
+        w = rec["weights"]
+        assert w["file"] == f"zoo/{preset}+{tag}/seed0.safetensors" and zoo.sha256(work / w["file"]) == w["sha256"]
+        assert set(w["eval"]["horizons"]) == {"1", "5", "10"} and "sample" not in w["eval"]
     events = [json.loads(l)["event"] for l in (work / "sw/sweep.jsonl").read_text().splitlines()]
     assert events == ["start", "done", "start", "done"]
     # the same command again: nothing to do, nothing started

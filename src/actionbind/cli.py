@@ -28,7 +28,7 @@ import sys
 from pathlib import Path
 from typing import Literal
 
-from actionbind.errors import ActionbindError
+from actionbind.errors import ActionbindError, UsageError, suggest
 
 
 def _tyro(cls, default, args, prog, description=""):
@@ -54,7 +54,7 @@ def _split_preset(verb: str, args: list[str], table: dict) -> tuple[str, list[st
               f"the fields)\n\n{verb} presets:\n{preset_lines(table)}")
         raise ShownHelp
     if not args or args[0].startswith("-"):
-        raise ActionbindError(f"`actionbind {verb}` needs a preset name first (`actionbind {verb} --help` lists "
+        raise UsageError(f"`actionbind {verb}` needs a preset name first (`actionbind {verb} --help` lists "
                               f"them): {', '.join(table)}")
     return args[0], args[1:]
 
@@ -84,8 +84,11 @@ def cmd_train(args: list[str]) -> int:
     from actionbind.train import train
 
     if args[:1] == ["--resume"]:
-        if len(args) != 2:
-            raise ActionbindError("usage: actionbind train --resume RUN_DIR")
+        if len(args) < 2 or args[1].startswith("-"):
+            raise UsageError("usage: actionbind train --resume RUN_DIR")
+        if len(args) > 2:
+            raise UsageError(f"usage: actionbind train --resume RUN_DIR (a resumed run keeps its config.json; "
+                             f"{' '.join(args[2:])!r} cannot change it)")
         run_dir = train(None, resume=args[1])  # type: ignore[arg-type]
     else:
         name, rest = _split_preset("train", args, presets.TRAIN)
@@ -109,19 +112,36 @@ def cmd_eval(args: list[str]) -> int:
     from actionbind.report.tables import format_result
     from actionbind.runs import load_config
 
+    if args[:1] == ["--pretrained"]:                   # a model of the zoo by its row name
+        from actionbind import zoo
+
+        if len(args) < 2 or args[1].startswith("-"):
+            raise UsageError("--pretrained needs a row name, e.g. actionbind eval --pretrained shapes-hard")
+        args = [str(zoo.find(args[1])), *args[2:]]
     if not args or args[0].startswith("-"):
         if any(a in ("-h", "--help") for a in args):
             _tyro(EVAL_CONFIGS["cswm"], EVAL_CONFIGS["cswm"](), args, "actionbind eval RUN")
-        raise ActionbindError("usage: actionbind eval RUN_DIR [--data EVAL.h5 ...] (--help after RUN_DIR lists the "
-                              "options of its kind of run)")
+        raise UsageError("usage: actionbind eval RUN_DIR | MODEL.safetensors | --pretrained ROW [--data EVAL.h5 ...] "
+                         "(--help after the run lists the options of its kind of run)")
     run, args = args[0], args[1:]
     train_cfg, preset = load_config(run)
     kind = train_cfg.model.kind
     cls = EVAL_CONFIGS[kind]
-    cfg = _tyro(cls, cls(run=run), args, f"actionbind eval RUN ({kind} run)")
+    from actionbind.runs import is_entry
+
+    cfg = _tyro(cls, cls(run=run, save=not is_entry(run)), args, f"actionbind eval RUN ({kind} run)")
+    if cfg.save and is_entry(run):
+        raise UsageError(f"{run} is a model file, not a run folder: evaluate it with --no-save (and --json FILE)")
     result = evaluate_config(cfg)
-    print(json.dumps(result, indent=2))
+    if cfg.json:
+        from actionbind.runs import atomic_write_text
+
+        atomic_write_text(cfg.json, json.dumps(result, indent=2))
     print(format_result(Path(run).name, result, preset, kind))
+    if cfg.save:
+        print(f"results: {Path(run) / 'eval.json'}" + (f" and {cfg.json}" if cfg.json else ""))
+    elif cfg.json:
+        print(f"results: {cfg.json}")
     return 0
 
 
@@ -168,7 +188,7 @@ def cmd_overlap(args: list[str]) -> int:
     cfg = _tyro(OverlapConfig, OverlapConfig(), args, "actionbind overlap TRAIN DATA...",
                 "Fractions of each DATA split's observations, state ids and ranking queries found in TRAIN.")
     if len(paths) < 2:
-        raise ActionbindError("usage: actionbind overlap TRAIN.h5 DATA.h5 [DATA.h5 ...]")
+        raise UsageError("usage: actionbind overlap TRAIN.h5 DATA.h5 [DATA.h5 ...]")
     for data in paths[1:]:
         result = split_overlap(paths[0], data, cfg.horizons)
         if cfg.json:
@@ -204,7 +224,7 @@ def cmd_ceiling(args: list[str]) -> int:
                 "Expected Hits@k and MRR, at each horizon, of an embedding that resolves only the state-id "
                 "entries --keep (ties broken at random), from the state ids of DATA alone.")
     if not paths or not cfg.keep:
-        raise ActionbindError("usage: actionbind ceiling DATA.h5 [DATA.h5 ...] --keep I [I ...]")
+        raise UsageError("usage: actionbind ceiling DATA.h5 [DATA.h5 ...] --keep I [I ...]")
     for path in paths:
         with open_dataset(path) as f:
             key = decode_attr(f.attrs.get("state_id", ""))
@@ -299,7 +319,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(verb: str, rest: list[str], debug: bool) -> int:
     if verb not in VERBS:
-        print(f"actionbind: error: unknown command {verb!r}; expected one of {', '.join(VERBS)}", file=sys.stderr)
+        hint = suggest(verb, VERBS) or f"; expected one of {', '.join(VERBS)}"
+        print(f"actionbind: error: unknown command {verb!r}{hint}", file=sys.stderr)
         return 2
     try:
         return VERBS[verb](rest)
@@ -310,7 +331,7 @@ def _run(verb: str, rest: list[str], debug: bool) -> int:
             raise
         msg = str(e) if isinstance(e, ActionbindError) else f"{e.strerror}: {e.filename}"
         print(f"actionbind {verb}: error: {msg}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(e, UsageError) else 1
     except KeyboardInterrupt as e:
         signum = getattr(e, "signum", signal.SIGINT)
         where = getattr(e, "resume_hint", "") or RESUME.get(verb, "rerun the command")

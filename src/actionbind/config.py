@@ -334,7 +334,9 @@ class EvalConfig:
     save: bool = True
     """Write the results into the run folder (eval.json, a metrics.jsonl line), which needs the folder free;
     --no-save only prints them, and so evaluates a run that is still training (its weights as of its last
-    finished epoch)."""
+    finished epoch). A model file of the zoo is never written to."""
+    json: str = ""
+    """Also write the whole results (JSON) to this file."""
     batch: int = 1000
     """Episodes per forward batch."""
     device: str = "auto"
@@ -426,6 +428,8 @@ class FWMEvalConfig:
     save: bool = True
     """Write the results, the probe and the attention files into the run folder, which needs the folder free;
     --no-save only prints the results, and so evaluates a run that is still training."""
+    json: str = ""
+    """Also write the whole results (JSON) to this file."""
     batch: int = 1024
     """States per encoder batch."""
     device: str = "auto"

@@ -7,3 +7,15 @@ class ActionbindError(Exception):
     The message must name the problem (the file, the field, the expected value); the CLI prints it
     alone, without a traceback.
     """
+
+
+class UsageError(ActionbindError):
+    """The command line itself is wrong (a missing argument, an unknown verb): exit status 2, as argparse."""
+
+
+def suggest(name: str, known) -> str:
+    """``"; did you mean 'x'?"`` for the closest of ``known`` to a mistyped ``name``, or ``""``."""
+    import difflib
+
+    close = difflib.get_close_matches(str(name), list(known), n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from actionbind.config import (AtariCollectConfig, CollectConfig, FWMConfig, ModelConfig, PickPlaceCollectConfig,
                                TrainConfig)
-from actionbind.errors import ActionbindError
+from actionbind.errors import ActionbindError, UsageError, suggest
 
 # -- data -----------------------------------------------------------------------------------------------
 ZERO_SHOT_TASKS = ("wall", "stairs", "two-towers", "three-towers")
@@ -165,5 +165,6 @@ def paper_row(preset: str) -> dict | None:
 
 def get(table: dict, name: str, kind: str):
     if name not in table:
-        raise ActionbindError(f"unknown {kind} preset {name!r}; known: {', '.join(table)}")
+        raise UsageError(f"unknown {kind} preset {name!r}"
+                              + (suggest(name, table) or f"; known: {', '.join(table)}"))
     return table[name][1]

@@ -151,7 +151,41 @@ def save_config(run_dir: Path, cfg: TrainConfig, preset: str) -> None:
     atomic_write_text(run_dir / "config.json", json.dumps({"preset": preset, **to_dict(cfg)}, indent=2))
 
 
+ENTRY_FORMAT, ENTRY_FORMAT_VERSION = "actionbind-zoo", 1
+"""A self-contained weights file (the model zoo's entries, :mod:`actionbind.zoo`): a safetensors file whose
+metadata hold the resolved config; loaded wherever a run folder is, for use and evaluation."""
+
+
+def is_entry(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a self-contained weights file rather than a run folder."""
+    return Path(path).suffix == ".safetensors" and Path(path).is_file()
+
+
+def entry_metadata(path: str | os.PathLike) -> dict[str, str]:
+    """The metadata of a self-contained weights file, checked for its format."""
+    from safetensors import safe_open
+
+    try:
+        with safe_open(str(path), "pt") as f:
+            meta = f.metadata() or {}
+    except Exception as e:  # noqa: BLE001 -- safetensors raises several kinds for a bad file
+        raise ActionbindError(f"{path}: not a readable safetensors file ({e})") from None
+    if meta.get("format") != ENTRY_FORMAT:
+        raise ActionbindError(f"{path}: not an actionbind model file (metadata format {ENTRY_FORMAT!r} expected)")
+    if not str(meta.get("format_version", "")).isdigit() or int(meta["format_version"]) > ENTRY_FORMAT_VERSION:
+        raise ActionbindError(f"{path}: model file format_version {meta.get('format_version')!r}; this actionbind "
+                              f"reads up to {ENTRY_FORMAT_VERSION}")
+    return meta
+
+
 def load_config(run_dir: str | os.PathLike) -> tuple[TrainConfig, str]:
+    """The resolved config and preset of a run folder (its ``config.json``) or of a self-contained weights file."""
+    if is_entry(run_dir):
+        meta = entry_metadata(run_dir)
+        try:
+            return train_config_from_dict(json.loads(meta["config"])), meta.get("preset", "")
+        except (KeyError, json.JSONDecodeError) as e:
+            raise ActionbindError(f"{run_dir}: the config in its metadata is unreadable ({e})") from None
     path = Path(run_dir) / "config.json"
     if not path.exists():
         raise ActionbindError(f"{run_dir} is not a run folder (no config.json)")
@@ -170,9 +204,10 @@ def append_jsonl(path: Path, record: dict[str, Any]) -> None:
 
 
 def load_model(run_dir: str | os.PathLike, weights: str = "model.safetensors", device: str = "cpu"):
-    """The world model of a run folder with its selected weights, in eval mode."""
+    """The world model of a run folder with its selected weights (or of a self-contained weights file, whose
+    float16 parameters load into float32), in eval mode."""
     cfg, _ = load_config(run_dir)
-    path = Path(run_dir) / weights
+    path = Path(run_dir) if is_entry(run_dir) else Path(run_dir) / weights
     if not path.exists():
         raise ActionbindError(f"{path} not found: the run has not finished an epoch yet")
     from actionbind.models import build_model

@@ -36,7 +36,7 @@ from tqdm import tqdm
 
 from actionbind import interrupt, presets, results, runs
 from actionbind.config import TrainConfig, to_dict
-from actionbind.errors import ActionbindError
+from actionbind.errors import ActionbindError, UsageError
 
 MANIFEST_FORMAT = "actionbind-sweep"
 RESERVED = ("--seed", "--out-dir", "--run-name", "--threads")
@@ -51,6 +51,9 @@ class SweepConfig:
     """Sweep folder (default: sweeps/<presets joined by _>[+tag])."""
     results: str = "results"
     """Results store that finished jobs write their records to (results/<row>/seed<k>.json)."""
+    zoo: str = "zoo"
+    """Model zoo that each finished job's selected weights go to (<zoo>/<row>/seed<k>.safetensors, float16,
+    with their evaluation in the record); empty: weights stay in the run folder only."""
     tag: str = ""
     """Row tag for jobs with train overrides (default: custom-<hash of the overrides>); rows without
     overrides are the presets themselves."""
@@ -227,6 +230,10 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
     evaluation = evaluate_run(run_dir) or {}
     record = results.build_record(run_dir, evaluation, row=job["row"], preset=job["preset"], seed=job["seed"],
                                   tag=job["tag"], overrides=job["overrides"])
+    if spec.get("zoo"):                       # the weights outlive the machine that trained them
+        from actionbind import zoo
+
+        record["weights"] = zoo.ship(run_dir, spec["zoo"], row=job["row"], seed=job["seed"], preset=job["preset"])
     return {"status": "done", "record": record, "seconds": time.time() - t0, "node": _node()}
 
 
@@ -283,7 +290,7 @@ def _run_local(todo: list[dict[str, Any]], cfg: SweepConfig, sweep_dir: Path, de
                 out_path = sweep_dir / "jobs" / f"{job['name']}.json"
                 out_path.unlink(missing_ok=True)
                 spec = {"job": job, "cwd": os.getcwd(), "threads": threads, "deadline": deadline,
-                        "progress": cfg.jobs == 1}
+                        "progress": cfg.jobs == 1, "zoo": cfg.zoo}
                 proc = ctx.Process(target=_job_process, args=(spec, str(out_path)), name=job["name"])
                 proc.start()
                 running[proc.sentinel] = (proc, job, out_path)
@@ -323,7 +330,7 @@ def _run_ray(todo: list[dict[str, Any]], cfg: SweepConfig, sweep_dir: Path, dead
     futures = {}
     for job in todo:
         spec = {"job": job, "cwd": os.getcwd(), "threads": cfg.cpus_per_job, "deadline": deadline,
-                "progress": False}
+                "progress": False, "zoo": cfg.zoo}
         futures[task.remote(spec)] = job
         _log(sweep_dir, job=job["name"], event="start", backend="ray", cpus=cfg.cpus_per_job, gpus=cfg.gpus_per_job)
     states = {}
@@ -349,7 +356,7 @@ def _run_ray(todo: list[dict[str, Any]], cfg: SweepConfig, sweep_dir: Path, dead
 def run_sweep(preset_names: list[str], cfg: SweepConfig, overrides: list[str]) -> dict[str, str]:
     """Run (or continue) a sweep; returns each job's state (done, stopped, failed)."""
     if not preset_names:
-        raise ActionbindError(f"`actionbind sweep` needs training presets first; known: {', '.join(presets.TRAIN)}")
+        raise UsageError(f"`actionbind sweep` needs training presets first; known: {', '.join(presets.TRAIN)}")
     for p in preset_names:
         presets.get(presets.TRAIN, p, "train")
     if cfg.max_hours < 0:

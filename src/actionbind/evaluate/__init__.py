@@ -14,40 +14,43 @@ from actionbind.errors import ActionbindError
 from actionbind import runs
 
 
-def _gridworld(run_dir, cfg):
+def _gridworld(run_dir, cfg, save=True):
     from actionbind.evaluate.gridworld import evaluate
 
     if len(cfg.eval_data) != 1:
         raise ActionbindError(f"run {run_dir}: a {cfg.env or 'grid-world'} evaluation takes one eval dataset, "
                               f"the config names {len(cfg.eval_data)}")
     return evaluate(run_dir, cfg.eval_data[0], dedup=cfg.eval_dedup, device=cfg.device,
-                    unseen_in=cfg.train_data if cfg.eval_unseen else None)
+                    unseen_in=cfg.train_data if cfg.eval_unseen else None, save=save, progress=save)
 
 
-def _pickplace(run_dir, cfg):
+def _pickplace(run_dir, cfg, save=True):
     import torch
 
     from actionbind.evaluate.pickplace import evaluate_fwm
 
     # the simulator replays of the ranking's negatives run in one process per core this job was given
-    return evaluate_fwm(run_dir, cfg.eval_data, device=cfg.device, workers=max(1, torch.get_num_threads()))
+    return evaluate_fwm(run_dir, cfg.eval_data, device=cfg.device, workers=max(1, torch.get_num_threads()),
+                        save=save, progress=save)
 
 
 EVALUATORS = {"cswm": _gridworld, "fwm": _pickplace}
-"""Model kind -> the evaluation of a run folder on its config's eval data, with the defaults of the paper."""
+"""Model kind -> the evaluation of a run folder (or a self-contained weights file, with ``save=False``) on its
+config's eval data, with the defaults of the paper."""
 
 
-def evaluate_run(run_dir: str | Path) -> dict | None:
+def evaluate_run(run_dir: str | Path, save: bool = True) -> dict | None:
     """The end-of-training evaluation of a run folder on its config's ``eval_data`` (None when the config
-    names none)."""
+    names none). ``save=False`` leaves the folder as it is (and evaluates a self-contained weights file)."""
     cfg, _ = runs.load_config(run_dir)
     if not cfg.eval_data:
         return None
     for path in cfg.eval_data:
         if not Path(path).exists():
             raise ActionbindError(f"eval data {path} of run {run_dir} not found")
-    result = EVALUATORS[cfg.model.kind](run_dir, cfg)
-    runs.log_evaluation(run_dir, result)
+    result = EVALUATORS[cfg.model.kind](run_dir, cfg, save=save)
+    if save:
+        runs.log_evaluation(run_dir, result)
     return result
 
 
