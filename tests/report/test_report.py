@@ -44,8 +44,11 @@ def test_agreement(ours, mean, std, mark):
 def test_ci95_against_the_t_table():
     v = [1.0, 2.0, 3.0, 4.0]
     m, hw = tables.ci95(v)
-    assert m == 2.5 and hw == pytest.approx(3.182 * np.std(v, ddof=1) / 2)
+    assert m == 2.5 and hw == pytest.approx(3.182 * np.std(v, ddof=1) / 2, rel=1e-3)
     assert math.isnan(tables.ci95([1.0])[1])
+    # past 30 degrees of freedom the quantile keeps falling towards 1.96 (t(0.975, 40) = 2.021, not 1.96)
+    v = np.arange(41.0)
+    assert tables.ci95(v)[1] == pytest.approx(2.021 * np.std(v, ddof=1) / math.sqrt(41), rel=1e-3)
 
 
 def test_table1_cells_and_paper_row(tmp_path):
@@ -78,6 +81,25 @@ def test_report_writes_tables_figures_and_readme(tmp_path):
     r = readme.read_text()
     assert r.startswith("intro\n") and r.endswith("tail\n") and "old" not in r
     assert "| shapes-cswm (ours) | 2 | 28.0" in r
+    # the Table 1 figure, the 95% intervals and one CSV line per record
+    assert (tmp_path / "docs/results/table1.png").stat().st_size > 1000 and "results/table1.png" in text
+    assert "| shapes-cswm | 2 | 28.0 ± 0.0 / 28.7 ± 2.6 |" in text
+    import csv
+    lines = list(csv.DictReader((tmp_path / "docs/results.csv").open()))
+    assert [(l["row"], l["seed"]) for l in lines] == [("shapes-cswm", "0"), ("shapes-cswm", "1"), ("shapes-hard", "0"),
+                                                       ("shapes-hard", "1")]
+    assert float(lines[2]["1_hits@1"]) == 0.99 and float(lines[3]["binding_accuracy"]) == pytest.approx(0.95)
+    assert lines[0]["binding_accuracy"] == "" and lines[0]["precision"] == "fp32"
+
+
+def test_atari_objects_table_names_each_objects_slot(tmp_path):
+    rec = fake_record("pong-hard", 0, 90.0, binding=0.8)
+    rec["eval"]["slot_fit"].update(objects=["agent paddle", "ball"], r2_assigned=[0.97, 0.41])
+    plain = fake_record("shapes-hard", 0, 99.0, binding=0.9)                   # grid worlds: objects not named
+    text = report.build_report([rec, plain], tmp_path / "figs", "figs")
+    assert "## What the slots track (Atari)" in text
+    assert "| pong-hard | 0 | agent paddle 0.97 (1), ball 0.41 (0) | 80.0 |" in text
+    assert "| shapes-hard | 0 |" not in text.split("## What the slots track")[1].split("##")[0]
 
 
 def test_fig1_from_pickplace_records(tmp_path):

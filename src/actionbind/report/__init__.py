@@ -7,6 +7,8 @@ a preset with a tag) the report gives, over its seeds:
   paper's mean ± std, and per cell whether our mean lies within 1 or 2 of the paper's std of its mean, or
   outside (a std printed as 0 counts as half the printed resolution: 0.05 points, 0.005 for correlation);
 * per-seed values, binding accuracy (soft and hard attention), wall and core hours;
+* 95% Student-t confidence intervals of our means, a figure of our Table 1 against the paper's, what each
+  slot tracks (Atari objects from the RAM), and every record as one line of ``<out>.csv``;
 * Fig. 1 of pick and place (zero-shot RMSE and Hits@1 against the number of GNN layers, mean and 95% CI);
 * figures: training loss per epoch of every seed of a row, each slot's embedding against the position of the
   object assigned to it (first seed), attention argmax against the acted-on object (summed over seeds).
@@ -22,7 +24,8 @@ from typing import Sequence
 from actionbind import runs
 from actionbind.errors import ActionbindError
 from actionbind.metrics.binding import TRACKED_R2
-from actionbind.report.figures import plot_attention, plot_fig1, plot_fit, plot_losses, plot_slots
+from actionbind.report.compare import ci_markdown, objects_markdown, records_csv
+from actionbind.report.figures import plot_attention, plot_fig1, plot_fit, plot_losses, plot_slots, plot_table1
 from actionbind.report.tables import (binding_markdown, fig1_markdown, fig1_points, group, per_seed_markdown,
                                       table1_markdown, hours, unseen_markdown)
 
@@ -52,6 +55,20 @@ def build_report(records: list[dict], figures: Path, link_base: str) -> str:
     t1 = table1_markdown(rows)
     if t1.count("\n") > 1:
         out += ["## Table 1 (grid worlds, Atari)", "", t1, ""]
+        plot_table1(rows, figures / "table1.png")
+        if (figures / "table1.png").exists():
+            out += [f"![Table 1, ours against the paper]({link_base}/table1.png)", ""]
+        ci = ci_markdown(rows)
+        if ci:
+            out += ["95% confidence intervals of our mean Hits@1 (Student t over seeds; one seed gives none), beside "
+                    "the paper's mean ± std:", "", ci, ""]
+    objs = objects_markdown(rows)
+    if objs:
+        out += ["## What the slots track (Atari)", "",
+                "Each slot is fitted to the RAM position of each object (Pong: the agent's paddle, the ball, the "
+                "computer's paddle; Space Invaders: the agent's cannon; docs/protocol.md §E1) and assigned one-to-one; "
+                "for soft and hard attention, the share of transitions whose attention argmax is the agent's slot.",
+                "", objs, ""]
     b = binding_markdown(rows)
     if b:
         out += ["## Binding accuracy", "",
@@ -121,6 +138,7 @@ def write_report(sources: Sequence[str], out: str = "docs/results.md", readme: s
     figures = out_path.parent / out_path.stem
     text = build_report(records, figures, out_path.stem)
     runs.atomic_write_text(out_path, text)
+    runs.atomic_write_text(out_path.with_suffix(".csv"), records_csv(records))
     if readme:
         update_readme(readme, records, os.path.relpath(out_path, Path(readme).parent))
     return out_path

@@ -111,6 +111,35 @@ def plot_attention(row: str, recs: list[dict], path: Path) -> None:
     _save(fig, path)
 
 
+def plot_table1(rows: dict[str, list[dict]], path: Path) -> None:
+    """Our Hits@1 (mean, 95% CI over seeds; one seed as a bare point) beside the paper's mean ± std, per row of
+    Table 1 and horizon."""
+    from actionbind import presets
+    from actionbind.report.compare import HORIZONS, hits_by_horizon
+
+    names = [r for r, recs in rows.items() if recs[0]["preset"] in presets.PAPER_TABLE1 and hits_by_horizon(recs)["1"]]
+    if not names:
+        return
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(13, 0.36 * len(names) + 1.4), sharey=True)
+    y = np.arange(len(names))
+    for i, (ax, h) in enumerate(zip(axes, HORIZONS)):
+        for j, row in enumerate(names):
+            m, hw = ci95(hits_by_horizon(rows[row])[h])
+            pm, ps = presets.PAPER_TABLE1[rows[row][0]["preset"]][2 * i]
+            ax.errorbar(pm, j + 0.15, xerr=ps, fmt="s", c="grey", ms=4, capsize=2, label="paper: mean ± std")
+            ax.errorbar(m, j - 0.15, xerr=0 if math.isnan(hw) else hw, fmt="o", c="C0", ms=4, capsize=2,
+                        label="ours: mean, 95% CI")
+        ax.set(xlabel=f"{h}-step Hits@1 (%)", xlim=(-2, 102))
+        ax.grid(axis="x", lw=0.3)
+    axes[0].set_yticks(y, [f"{r} ({len(rows[r])})" for r in names], fontsize=7)
+    axes[0].invert_yaxis()
+    handles, labels = axes[0].get_legend_handles_labels()
+    axes[-1].legend(handles[:2], labels[:2], fontsize=7, loc="lower left")
+    fig.suptitle("Table 1: ours (seeds in brackets) against the paper", fontsize=9)
+    _save(fig, path)
+
+
 def plot_fig1(points: dict[str, dict[int, dict]], path: Path) -> None:
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(8, 3.2))

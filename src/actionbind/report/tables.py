@@ -15,9 +15,6 @@ from actionbind.presets import PAPER_FIG1
 
 RESOLUTION = {"slot_correlation": 0.005}
 """Half the paper's printed resolution, the floor of its std in the comparison (others: 0.05 points)."""
-T975 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
-        2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042]
-"""Student t 0.975 quantiles for 1..30 degrees of freedom (1.96 beyond)."""
 
 
 def format_table(rows: dict[str, dict], horizons: Sequence[int] = (1, 5, 10)) -> str:
@@ -95,12 +92,13 @@ def mean_std(values: Sequence[float]) -> tuple[float, float]:
 
 def ci95(values: Sequence[float]) -> tuple[float, float]:
     """Mean and half-width of the 95% Student-t confidence interval of the mean (NaN for one value)."""
+    from scipy.stats import t
+
     m, s = mean_std(values)
     n = len(values)
     if n < 2:
         return m, float("nan")
-    t = T975[n - 2] if n - 1 <= len(T975) else 1.96
-    return m, t * s / math.sqrt(n)
+    return m, float(t.ppf(0.975, n - 1)) * s / math.sqrt(n)
 
 
 def agreement(ours: float, paper_mean: float, paper_std: float, resolution: float = 0.05) -> str:
