@@ -11,7 +11,7 @@ bf16 results were wrong for reductions of 8192 rows or more (relative max error 
 
 Prints, per dtype and reduction length, the template's relative max error against a float64 product and its
 time beside oneDNN's ``mm`` on the same operands. A newer torch that prints small errors in bf16 reopens the
-fused-epilogue route (README, Speed).
+fused-epilogue route (docs/performance.md, "The fast paths").
 """
 
 from __future__ import annotations

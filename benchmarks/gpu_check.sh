@@ -11,7 +11,7 @@
 #                                            # run the check; results in OUT: log, bench-DEVICE.json, train-*.json(l)
 #   benchmarks/gpu_check.sh rows OUT MINUTES SWEEP_DIR PRESET...
 #                                            # there: Table 1 rows at seed 0 through `actionbind sweep --collect
-#                                            # --out SWEEP_DIR --results results` (SWEEP_DIR as in the README's
+#                                            # --out SWEEP_DIR --results results` (SWEEP_DIR as in docs/guide.md's
 #                                            # command for the row), time-boxed to MINUTES; OUT gets log, rows.tgz
 #                                            # (new records, the runs' small files) and, for runs left
 #                                            # unfinished, state.tgz.part-NN (under 16 MiB each): copy those into
@@ -99,7 +99,7 @@ rows)
             cat .gpu-state/state.tgz.part-* | tar xzf -
             echo "restored from .gpu-state/: $(ls -d "$sweep"/runs/*/ 2>/dev/null | tr '\n' ' ')"
         fi
-        # The same sweep folder and results store as the README's commands, so the records are the rows'.
+        # The same sweep folder and results store as docs/guide.md's commands, so the records are the rows'.
         ab sweep "$@" --seeds 0 --collect --out "$sweep" --results results \
             --max-hours "$(python3 -c "print($minutes / 60)")" || echo "sweep exited with status $?"
         ab sweep "$@" --seeds 0 --out "$sweep" --results results --dry-run || true

@@ -66,3 +66,21 @@ def test_load_run_errors(demo_run):
         run.action(3)
     with pytest.raises(ActionbindError, match="not a run folder"):
         actionbind.load_run(demo_run / "nowhere")
+
+
+def test_evaluate_takes_the_run_that_load_run_returns(demo_run, shapes_data):
+    """The README names ``actionbind.evaluate.gridworld.evaluate(run, data)`` with the loaded run."""
+    from actionbind.evaluate.gridworld import evaluate
+
+    path = demo_run / "demo/runs/shapes-hard-demo__seed0__e10"
+    run = actionbind.load_run(path)
+    by_run = evaluate(run, shapes_data[1], save=False, progress=False)
+    by_path = evaluate(path, shapes_data[1], save=False, progress=False)
+    assert by_run["horizons"] == by_path["horizons"] and by_run["run"] == str(path)
+
+
+def test_the_package_exposes_its_submodules_and_the_zoo():
+    assert actionbind.api.load_run is actionbind.load_run
+    assert actionbind.zoo.load_pretrained is actionbind.load_pretrained
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        actionbind.nope

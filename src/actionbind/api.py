@@ -32,6 +32,10 @@ class Run:
     config: TrainConfig
     preset: str
 
+    def __fspath__(self) -> str:
+        """The run's path, so that a loaded run goes wherever a run folder does (``evaluate(run, data)``)."""
+        return os.fspath(self.path)
+
     @property
     def device(self) -> torch.device:
         return next(self.model.parameters()).device

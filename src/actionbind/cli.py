@@ -8,6 +8,8 @@
     actionbind train --resume RUN           continue an interrupted run
     actionbind eval RUN [--data PATH ...]   Hits@k / MRR at 1, 5, 10 steps and slot correlation; for a
                                             pick-and-place run: position probe, action ranking, attention
+    actionbind eval --pretrained ROW        the same for a trained model of the zoo (RUN may also be a
+                                            model file, zoo/<row>/seed<k>.safetensors)
     actionbind bench [--field v]            throughput, FLOP/s, speed-ups over the reference paths
     actionbind sweep PRESET... --seeds 0-4  every preset at every seed, resumable (local or Ray), records in
                                             results/

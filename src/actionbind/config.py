@@ -148,7 +148,8 @@ class TrainConfig:
     """separate: o_t and o_t+1 in two encoder passes, each with its own BatchNorm batch statistics (the papers'
     code); joint: one pass over both, so train-mode statistics match what eval mode sees. On pick-and-place
     data, where every episode's first state occurs only as o_t and its last only as o_t+1, separate passes let
-    a model learn the passes' systematic statistics gap, which eval mode does not reproduce (README)."""
+    a model learn the passes' systematic statistics gap, which eval mode does not reproduce
+    (docs/reproduction.md, pick and place)."""
     fit_check: int = 2048
     """After every epoch, the eval-mode one-step fit on this many training transitions (a fixed sample drawn
     from --seed, not from the training RNG streams): the mean squared latent error of the prediction against

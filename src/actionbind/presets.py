@@ -73,7 +73,7 @@ def _atari(game: str, binding: str) -> TrainConfig:
 def _pickplace(binding: str, layers: int) -> TrainConfig:
     """Fig. 1 settings: Adam 5e-5, batch 256, 200 epochs, slot-mean hinge, last-epoch weights, s_t and
     s_t+1 in separate encoder passes as in the papers' code (``--encode-passes joint`` is what trains a usable
-    model on this data; see the README's pick-and-place results). Evaluated on the four zero-shot tasks' demos."""
+    model on this data; docs/reproduction.md, pick and place). Evaluated on the four zero-shot tasks' demos."""
     return TrainConfig(train_data="data/pickplace-train.h5", env="pickplace",
                        eval_data=tuple(COLLECT[f"pickplace-demos-{t}"][1].out for t in ZERO_SHOT_TASKS),
                        model=FWMConfig(binding=binding, layers=layers), epochs=200, batch_size=256, lr=5e-5,

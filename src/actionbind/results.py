@@ -21,6 +21,9 @@ A record holds (``format`` ``actionbind-result``, ``format_version`` 1):
   and the one-step fit in train and eval mode (``fit_train``, ``fit_eval``) where the run logged it;
 * ``eval``: the full evaluation (grid worlds / Atari: Hits@k and MRR per horizon, slot correlation, slot fit and
   binding accuracy; pick and place: position RMSE and action ranking per task);
+* ``weights`` (records of sweeps since the model zoo): the shipped model file (``file``, ``sha256``, ``bytes``,
+  ``dtype``, ``source_sha256``) and ``eval``, the same evaluation of the shipped float16 weights
+  (:mod:`actionbind.zoo`);
 * ``run`` (the run folder's name), ``train_seconds`` and ``eval_seconds`` (wall time, pauses included),
   ``train_cpu_seconds`` and ``eval_cpu_seconds`` (CPU time; null where an epoch or the evaluation did not log it),
   ``recorded`` (time stamp).

@@ -79,7 +79,9 @@ def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] =
     """Evaluate a run folder on an eval dataset; returns (and saves to ``eval.json``) the results. With ``save``
     the run folder is this process's for the whole evaluation, and a failure leaves it unchanged. With
     ``unseen_in`` (a train split) each horizon also holds ``unseen``: the metrics over the queries that split
-    does not hold verbatim (:func:`actionbind.data.overlap.seen_queries`), and their count."""
+    does not hold verbatim (:func:`actionbind.data.overlap.seen_queries`), and their count. ``run_dir`` may
+    also be a model file of the zoo or a loaded :class:`actionbind.api.Run`."""
+    run_dir = Path(run_dir)
     with runs.eval_lock(run_dir, save):
         return _evaluate(run_dir, data, horizons=horizons, ks=ks, dedup=dedup, ties=ties, negatives=negatives,
                          correlation=correlation, batch=batch, device=device, precision=precision,

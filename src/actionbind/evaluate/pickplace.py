@@ -115,6 +115,7 @@ def evaluate_fwm(run_dir: str | Path, data: Sequence[str | Path], *, probe_data:
                   max_tries=max_tries, simulate=simulate, attention_demos=attention_demos, seed=seed,
                   weights=weights, batch=batch, device=device, negatives_cache=negatives_cache, workers=workers,
                   goal_check_factory=goal_check_factory, save=save, progress=progress)
+    run_dir = Path(run_dir)                     # a run folder, a model file or a loaded Run
     with runs.eval_lock(run_dir, save):
         return _evaluate_fwm(run_dir, data, **kwargs)
 

@@ -138,7 +138,8 @@ def rank_diagnostics(d: np.ndarray) -> dict:
     row's negatives strictly closer than the positive (above 0.5 the positive is systematically farther). Hits@1
     can be far below the chance 1 / M at 0.5 too: when the negatives are small perturbations around the positive
     and the model's distance is smooth in them, each is closer with probability about 1/2 and the rank counts
-    follow Binomial(M - 1, 1/2) (rank 0 with probability 2^-(M-1); the README's pick-and-place diagnosis);
+    follow Binomial(M - 1, 1/2) (rank 0 with probability 2^-(M-1); the pick-and-place diagnosis in
+    docs/reproduction.md);
     ``tied_rows``: the fraction
     of rows with a negative at exactly the positive's distance; and the mean positive and negative distances.
     """

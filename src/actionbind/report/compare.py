@@ -80,7 +80,8 @@ def records_csv(records: list[dict]) -> str:
         line = {"row": r["row"], "preset": r["preset"], "tag": r.get("tag", ""), "seed": r["seed"],
                 "epochs": len(r.get("epochs", [])), "train_hours": round((r.get("train_seconds") or 0) / 3600, 4),
                 "precision": meta.get("precision", ""), "kernels": meta.get("kernels", ""),
-                "git_revision": meta.get("git_revision", ""), "weights_sha256": (r.get("weights") or {}).get("sha256", ""),
+                "git_revision": meta.get("git_revision", ""),
+                "weights_sha256": (r.get("weights") or {}).get("sha256", ""),
                 "recorded": r.get("recorded", "")}
         if table1_values(ev) is not None:
             for h in HORIZONS:
