@@ -95,8 +95,12 @@ def test_pong_collect_train_eval(tmp_path):
 
 
 def test_demo_smoke(tmp_path):
-    p = run("demo", "--workdir", "d", "--train-episodes", "3", "--eval-episodes", "20", "--epochs", "1", cwd=tmp_path)
+    p = run("demo", "--workdir", "d", "--train-episodes", "3", "--eval-episodes", "20", "--epochs", "1", cwd=tmp_path,
+            env={**os.environ, "ACTIONBIND_ZOO": str(tmp_path / "no-zoo")})
     assert "shapes-hard-demo (demo)" in p.stdout and "shapes-hard (paper, 20 seeds)" in p.stdout and "98.7" in p.stdout
+    # the header gives the settings used, not the presets' (here --epochs 1), and names the rows not shipped
+    assert "shapes-hard-demo hidden 128, lr 0.001, 1 epoch (paper" in p.stdout and "10 epochs" not in p.stdout
+    assert "shapes-hard: no shipped model in" in p.stdout
     assert "into a slot that tracks that object" in p.stdout
     assert "moved object's slot" in p.stdout                       # binding accuracy of the hard model
 

@@ -116,3 +116,38 @@ def test_cpu_seconds_counts_work_and_finished_children_but_not_sleep():
     subprocess.run([sys.executable, "-c", "sum(i * i for i in range(3_000_000))"], check=True)
     child = runs.cpu_seconds() - c0
     assert slept < 0.1 and child > 0.05      # fixed work, not fixed time: a loaded machine changes neither
+
+
+def test_wandb_gets_the_tensorboard_scalars_and_honours_wandb_dir(shapes_data, tmp_path, monkeypatch):
+    """A stand-in wandb module records what a tracked run logs; it must be what TensorBoard holds."""
+    import types
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from actionbind.evaluate import evaluate_run
+    from actionbind.train import train
+
+    logged, inits = set(), []
+
+    class FakeRun:
+        def log(self, scalars, step):
+            logged.update(scalars)
+
+        def finish(self):
+            pass
+
+    fake = types.SimpleNamespace(init=lambda **kw: inits.append(kw) or FakeRun())
+    monkeypatch.setitem(sys.modules, "wandb", fake)
+    monkeypatch.setenv("WANDB_DIR", str(tmp_path / "wandb-files"))
+    cfg = TrainConfig(train_data=shapes_data[0], eval_data=shapes_data[1], epochs=1, batch_size=100, log_every=2,
+                      precision="fp32", out_dir=str(tmp_path / "runs"), track=True)
+    run_dir = train(cfg, preset="shapes-cswm", progress=False)
+    evaluate_run(run_dir)
+    assert inits and all(kw["dir"] == str(tmp_path / "wandb-files") for kw in inits)
+    tags = set()
+    for events in (run_dir / "tb").rglob("events.out.tfevents.*"):
+        acc = EventAccumulator(str(events.parent)).Reload()
+        tags |= set(acc.Tags()["scalars"])
+    tags = {t for t in tags if not t.startswith("hparam/")}     # add_hparams' copies of the eval scalars
+    assert any(t.startswith("train/") for t in tags) and any(t.startswith("eval/") for t in tags)
+    assert tags == logged

@@ -88,3 +88,19 @@ def test_eval_pretrained_on_the_command_line(shipped, shapes_data, tmp_path):
     assert json.loads((tmp_path / "out.json").read_text())["horizons"] == info["eval"]["horizons"]
     p = run("eval", info["file"], "--save", "--data", shapes_data[1], cwd=tmp_path, env=env, ok=False)
     assert p.returncode == 2 and "is a model file, not a run folder" in p.stderr
+
+
+def test_the_demo_evaluates_the_shipped_models_first(shipped, tmp_path, monkeypatch, capsys):
+    from actionbind.demo import DemoConfig, run_demo
+
+    root, info = shipped
+    (tmp_path / "zoo/shapes-hard").mkdir(parents=True)
+    shutil.copy(info["file"], tmp_path / "zoo/shapes-hard/seed0.safetensors")
+    monkeypatch.setenv("ACTIONBIND_ZOO", str(tmp_path / "zoo"))
+    rows = run_demo(DemoConfig(workdir=str(tmp_path / "d"), train_episodes=2, eval_episodes=15, models=(),
+                               pretrained=("shapes-cswm", "shapes-hard"), workers=1))
+    out = capsys.readouterr().out
+    assert "shapes-cswm: no shipped model" in out and "shapes-hard: the shipped model (seed 0" in out
+    res = rows["shapes-hard (shipped, seed 0)"]
+    assert set(res["horizons"]) == {"1", "5", "10"} and "binding" in res
+    assert "the attention's argmax is the moved object's slot" in out

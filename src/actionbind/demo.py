@@ -2,7 +2,9 @@
 
 Collects the Shapes train set (1000 episodes, seed 1) and the full 10,000-episode eval set (seed 2), trains the
 C-SWM baseline and hard attention with the ``shapes-cswm-demo`` / ``shapes-hard-demo`` presets, evaluates both
-at 1/5/10 steps ranked over all 10,000 eval episodes, and prints them beside the paper's Table 1 rows.
+at 1/5/10 steps ranked over all 10,000 eval episodes, and prints them beside the paper's Table 1 rows. Before
+training, it evaluates the full-protocol Shapes models that the model zoo ships (``zoo/``; those whose weights
+have been recorded), on the same eval set, with their binding accuracy.
 
 What differs from the paper's protocol, to fit a few CPU minutes: both models have hidden width 128 instead of
 512, learn at lr 1e-3 instead of 5e-4, and train for 10 epochs instead of 100. Hard attention has bound its
@@ -17,7 +19,7 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from actionbind import presets
+from actionbind import presets, zoo
 from actionbind.data.collect import collect_gridworld
 from actionbind.evaluate.gridworld import evaluate
 from actionbind.report.tables import format_table
@@ -34,6 +36,9 @@ class DemoConfig:
     """10-step Shapes eval episodes ranked against each other (the paper's 10000)."""
     models: tuple[str, ...] = ("shapes-cswm-demo", "shapes-hard-demo")
     """Training presets to run (their epochs, width and learning rate apply)."""
+    pretrained: tuple[str, ...] = ("shapes-cswm", "shapes-soft", "shapes-hard")
+    """Results rows whose shipped models (the zoo's lowest seed) are evaluated first; rows not shipped are named
+    and skipped (empty: none)."""
     seed: int = 0
     """Training seed."""
     epochs: int = 0
@@ -55,6 +60,18 @@ def run_demo(cfg: DemoConfig) -> dict:
         collect_gridworld("actionbind/ShapesEval-v0", eval_path, cfg.eval_episodes, 2, workers=cfg.workers)
     print(f"data ready in {time.perf_counter() - t0:.0f} s")
     rows: dict = {}
+    shipped = zoo.rows()
+    for row in cfg.pretrained:
+        if row not in shipped:
+            print(f"{row}: no shipped model in {zoo.zoo_dir()} yet (`actionbind sweep {row} --seeds 0` makes one)")
+            continue
+        t = time.perf_counter()
+        res = evaluate(zoo.find(row), eval_path, save=False)
+        print(f"{row}: the shipped model (seed {shipped[row][0]}, full protocol) evaluated in "
+              f"{time.perf_counter() - t:.0f} s")
+        rows[f"{row} (shipped, seed {shipped[row][0]})"] = res
+        rows[f"{row} (paper, 20 seeds)"] = presets.paper_row(row)
+    settings = []
     for name in cfg.models:
         base = presets.get(presets.TRAIN, name, "train")
         base = replace(base, epochs=cfg.epochs or base.epochs)
@@ -72,9 +89,11 @@ def run_demo(cfg: DemoConfig) -> dict:
         print(f"{name}: trained {base.epochs} epochs in {train_s:.0f} s, evaluated in {res['seconds']:.0f} s")
         rows[f"{name} (demo)"] = res
         rows[f"{presets.paper_preset(name)} (paper, 20 seeds)"] = presets.paper_row(name)
+        settings.append(f"{name} hidden {tcfg.model.hidden}, lr {tcfg.lr:g}, {tcfg.epochs} epoch"
+                        + ("s" if tcfg.epochs != 1 else ""))
     print()
     print(f"Shapes, {cfg.train_episodes} train episodes, seed {cfg.seed}, ranked among {cfg.eval_episodes} eval "
-          "episodes; demo models: hidden 128, lr 1e-3, 10 epochs (paper: hidden 512, lr 5e-4, 100 epochs)")
+          f"episodes; trained here: {'; '.join(settings) or 'nothing'} (paper: hidden 512, lr 5e-4, 100 epochs)")
     print(format_table(rows))
     for name, res in rows.items():
         if res.get("binding"):

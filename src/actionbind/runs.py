@@ -380,8 +380,9 @@ def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
 
 
 class Tracker:
-    """Optional Weights & Biases logging of a run (``--track``; ``pip install -e ".[track]"``): the config, the
-    epoch scalars and the evaluation, under the run folder's name (resumed runs continue the same W&B run)."""
+    """Optional Weights & Biases logging of a run (``--track``; ``pip install -e ".[track]"``): the config and
+    the scalars TensorBoard gets (``train/<part>`` every ``log_every`` steps, ``epoch/<name>``, the evaluation),
+    under the run folder's name (resumed runs continue the same W&B run)."""
 
     @staticmethod
     def require():
@@ -395,8 +396,9 @@ class Tracker:
     def __init__(self, cfg: TrainConfig, run_dir: Path):
         wandb = self.require()
         self._wandb = wandb
+        # W&B's files go where WANDB_DIR says, as everywhere else W&B runs; else into the run folder
         self._run = wandb.init(project=cfg.track_project, name=run_dir.name, id=run_dir.name.replace("__", "-"),
-                               resume="allow", config=to_dict(cfg), dir=str(run_dir))
+                               resume="allow", config=to_dict(cfg), dir=os.environ.get("WANDB_DIR") or str(run_dir))
 
     def log(self, scalars: dict[str, float], step: int) -> None:
         self._run.log(scalars, step=step)

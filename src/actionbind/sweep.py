@@ -32,9 +32,8 @@ from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Any, Literal
 
-from tqdm import tqdm
 
-from actionbind import interrupt, presets, results, runs
+from actionbind import interrupt, presets, progress, results, runs
 from actionbind.config import TrainConfig, to_dict
 from actionbind.errors import ActionbindError, UsageError
 
@@ -264,7 +263,7 @@ def _log(sweep_dir: Path, **event: Any) -> None:
     runs.append_jsonl(sweep_dir / "sweep.jsonl", {"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **event})
 
 
-def _finish(job: dict[str, Any], outcome: dict[str, Any], sweep_dir: Path, store: str, bar: tqdm) -> str:
+def _finish(job: dict[str, Any], outcome: dict[str, Any], sweep_dir: Path, store: str, bar) -> str:
     state = outcome.get("status", "failed")
     extra = {k: v for k, v in outcome.items() if k in ("error", "epochs_done", "seconds", "node")}
     if state == "done":
@@ -273,12 +272,12 @@ def _finish(job: dict[str, Any], outcome: dict[str, Any], sweep_dir: Path, store
         bar.update(1)
     _log(sweep_dir, job=job["name"], event=state, **extra)
     if state == "failed":
-        tqdm.write(f"sweep: job {job['name']} failed: {outcome.get('error')}")
+        progress.write(f"sweep: job {job['name']} failed: {outcome.get('error')}")
     return state
 
 
 def _run_local(todo: list[dict[str, Any]], cfg: SweepConfig, sweep_dir: Path, deadline: float | None,
-               bar: tqdm) -> dict[str, str]:
+               bar) -> dict[str, str]:
     threads = max(1, (os.cpu_count() or 1) // cfg.jobs)
     ctx = mp.get_context("spawn")
     (sweep_dir / "jobs").mkdir(parents=True, exist_ok=True)
@@ -315,7 +314,7 @@ def _run_local(todo: list[dict[str, Any]], cfg: SweepConfig, sweep_dir: Path, de
 
 
 def _run_ray(todo: list[dict[str, Any]], cfg: SweepConfig, sweep_dir: Path, deadline: float | None,
-             bar: tqdm) -> dict[str, str]:
+             bar) -> dict[str, str]:
     try:
         import ray
     except ImportError:
@@ -400,7 +399,8 @@ def run_sweep(preset_names: list[str], cfg: SweepConfig, overrides: list[str]) -
             collect_dataset(replace(c, workers=os.cpu_count() or 1) if hasattr(c, "workers") else c)
     with runs.Lock(sweep_dir / ".lock", f"sweep folder {sweep_dir}"):
         open_sweep(sweep_dir, jobs, cfg.results)
-        bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc=f"sweep {sweep_dir.name}", unit=" jobs",
+        bar = progress.progress_bar(total=len(jobs), initial=len(jobs) - len(todo), desc=f"sweep {sweep_dir.name}",
+                                    unit=" jobs",
                    position=1 if cfg.backend == "local" and cfg.jobs == 1 else 0)
         runner = _run_local if cfg.backend == "local" else _run_ray
         states.update(runner(todo, cfg, sweep_dir, deadline, bar))

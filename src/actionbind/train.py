@@ -22,7 +22,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from safetensors.torch import load_file
-from tqdm import tqdm
 
 from actionbind.config import TrainConfig, to_dict
 from actionbind.data import training_set
@@ -34,6 +33,7 @@ from actionbind.models.kernels import resolve_kernels, set_kernels
 from actionbind.models.loss import contrastive_loss, energy_norm
 from actionbind.precision import autocast, resolve_device, resolve_precision, tune_cpu_allocator
 from actionbind import interrupt, runs
+from actionbind.progress import progress_bar, write as write_message
 
 
 def train_step(model: torch.nn.Module, opt: torch.optim.Optimizer, scaler: torch.amp.GradScaler,
@@ -199,7 +199,7 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
         tb.add_text("config", "```\n" + json.dumps(to_dict(cfg), indent=2) + "\n```")
     # -- loop ----------------------------------------------------------------------------------------
     batches = math.ceil(N / cfg.batch_size)
-    bar = tqdm(total=(cfg.epochs - start_epoch) * batches, desc=run_dir.name, unit=" steps", disable=not progress)
+    bar = progress_bar(total=(cfg.epochs - start_epoch) * batches, desc=run_dir.name, unit=" steps", disable=not progress)
     tracker = runs.Tracker(cfg, run_dir) if cfg.track else None
     try:
         for epoch in range(start_epoch, cfg.epochs):
@@ -222,8 +222,11 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
                 pos += parts["pos"] * len(idx)
                 step += 1
                 if step % cfg.log_every == 0:
-                    for k, v in parts.items():
-                        tb.add_scalar(f"train/{k}", v.item(), step)
+                    batch_scalars = {f"train/{k}": v.item() for k, v in parts.items()}
+                    for k, v in batch_scalars.items():
+                        tb.add_scalar(k, v, step)
+                    if tracker is not None:
+                        tracker.log(batch_scalars, step=step)
                     bar.set_postfix(epoch=epoch, loss=f"{parts['loss'].item():.4f}")
                 bar.update(1)
             score = total.item() / N
@@ -231,7 +234,7 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
             improved = score < best_score
             spike = loss_spike(epoch, score, best_score)
             if spike:
-                tqdm.write(f"{run_dir.name}: epoch {epoch} loss {score:.3g} is {score / best_score:.1f}x the best so far "
+                write_message(f"{run_dir.name}: epoch {epoch} loss {score:.3g} is {score / best_score:.1f}x the best so far "
                            f"({best_score:.3g}): a loss spike" + (" (the selected weights stay the best epoch's)"
                                                                   if cfg.select_best else ""))
             if improved or not cfg.select_best:

@@ -223,7 +223,7 @@ def collect_atari_split(game: str, split: str, out_path: str | Path, episodes: i
         exclude_start_rams: start RAMs (uint8 [N, 128] or 128-byte ``bytes``) of earlier splits; an
             episode whose ``ram[0]`` is among them is skipped and counted in ``skipped_overlap``.
         workers: processes; the file does not depend on it.
-        progress: show a tqdm bar.
+        progress: report progress (a bar on a terminal).
         chunk_size: attempts per rng chunk; changing it changes the data.
         max_attempts: give up with ActionbindError after this many attempts (default 50 per episode + 1000).
 
@@ -254,13 +254,13 @@ def collect_atari_split(game: str, split: str, out_path: str | Path, episodes: i
         "recorded_policy": "uniform_random", "chunk_size": chunk_size, "rng": RNG_SCHEME,
         "deoverlap_start_rams": len(exclude), "protocol": "docs/protocol.md §A2-A4",
     }
-    from tqdm import tqdm
+    from actionbind.progress import progress_bar
 
     attempted, accepted, skipped = 0, 0, 0
     discarded: Counter[str] = Counter()
     start_keys: set[bytes] = set()
     t0 = time.perf_counter()
-    bar = tqdm(total=episodes, desc=f"{game}-{split}", unit=" episodes", disable=not progress, leave=False)
+    bar = progress_bar(total=episodes, desc=f"{game}-{split}", unit=" episodes", disable=not progress, leave=False)
     try:
         with EpisodeWriter(out_path, env_id=spec.env_id, seed=seed, steps=STEPS,
                            frame_shape=(3, 50, 50), frame_layout="CHW", frame_stack=FRAME_STACK,

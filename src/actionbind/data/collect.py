@@ -13,7 +13,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-from tqdm import tqdm
+from actionbind.progress import progress_bar
 
 from actionbind.envs import GRIDWORLD_IDS  # importing registers the env ids
 from actionbind.data.hdf5 import EpisodeWriter
@@ -73,7 +73,7 @@ def collect_gridworld(env_id: str, out: str | Path, episodes: int, seed: int, *,
     attrs = {"render_type": render_type, "renderer": renderer, "legacy": legacy, "num_actions": 4 * NUM_OBJECTS,
              "num_objects": NUM_OBJECTS, "policy": "uniform random"}
     t0 = time.perf_counter()
-    bar = tqdm(total=episodes, desc=f"collect {env_id}", unit=" episodes", disable=not progress)
+    bar = progress_bar(total=episodes, desc=f"collect {env_id}", unit=" episodes", disable=not progress)
     with EpisodeWriter(out, env_id=env_id, seed=seed, steps=steps, frame_shape=(50, 50, 3),
                        extras={"positions": ((NUM_OBJECTS, 2), np.int8)}, state_id="positions",
                        attrs=attrs, expected_episodes=episodes) as writer:

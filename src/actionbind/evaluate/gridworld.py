@@ -17,7 +17,6 @@ from typing import Sequence
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from actionbind.data.checks import check_data
 from actionbind.data.datasets import PathSet, check_fits
@@ -29,11 +28,12 @@ from actionbind.metrics.ranking import duplicate_pairs, positive_ranks, ranking_
 from actionbind.models.world_model import WorldModel
 from actionbind.precision import autocast, resolve_device, resolve_precision, tune_cpu_allocator
 from actionbind import interrupt, runs
+from actionbind.progress import progress_bar
 
 
 @torch.no_grad()
 def encode_all(model: WorldModel, paths: PathSet, batch: int, device, precision: str,
-               bar: tqdm | None = None) -> torch.Tensor:
+               bar=None) -> torch.Tensor:
     """Slots of every observation of every episode: [E, T+1, K, D] fp32 on the CPU (``bar`` counts frames)."""
     E, T = paths.num_episodes, paths.steps
     out = torch.empty(E, T + 1, model.cfg.num_slots, model.cfg.embed_dim)
@@ -118,7 +118,7 @@ def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlatio
     objects = tracked_objects(ep)
     del ep
 
-    with tqdm(total=paths.num_episodes * (paths.steps + 1), desc=f"encode {Path(data).name}", unit=" frames",
+    with progress_bar(total=paths.num_episodes * (paths.steps + 1), desc=f"encode {Path(data).name}", unit=" frames",
               disable=not progress, leave=False) as bar:
         z_all = encode_all(model, paths, batch, dev, prec, bar)       # [E, T+1, K, D]
     t_enc = time.perf_counter() - t0

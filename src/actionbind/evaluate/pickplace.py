@@ -30,7 +30,7 @@ from typing import Sequence
 
 import numpy as np
 import torch
-from tqdm import tqdm
+from actionbind.progress import progress_iter
 
 from actionbind.data.checks import check_data
 from actionbind.data.pickplace.datasets import PickPlaceStates, action_vectors
@@ -159,7 +159,7 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
         rows = {"pred": [], "true": [], "held": [], "step": [], "enc": []}
         alpha_enc, alpha_roll, types, cubes = [], [], [], []
         demos = [demo_arrays(d, e) for e in range(d.num_episodes)]
-        for demo in tqdm(demos, desc=f"{task}: rollouts", unit=" demos", leave=False, disable=not progress):
+        for demo in progress_iter(demos, desc=f"{task}: rollouts", unit=" demos", leave=False, disable=not progress):
             interrupt.check()
             s = demo["states"]
             acts = model_actions(demo["actions"], demo["action_type"], bit)[None]   # [1, T, Da]
@@ -188,7 +188,7 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
                 neg = demo_negatives(d, task, demos, eps, copies, max_tries, seed, simulate, goal_check_factory,
                                      negatives_cache, workers)
                 dists, motion, toward = [], [], []
-                for e, demo in enumerate(tqdm(demos, desc=f"{task}: ranking at {eps:g} cm", unit=" demos",
+                for e, demo in enumerate(progress_iter(demos, desc=f"{task}: ranking at {eps:g} cm", unit=" demos",
                                               leave=False, disable=not progress)):
                     if not neg["ok"][e]:
                         continue

@@ -204,7 +204,7 @@ def _progress_events(bar, kind: str, target: int):
 def _collect(job: _Job, out_path: str | os.PathLike, target: int, workers: int, progress: bool,
              keep_parts: bool, max_attempts: int) -> dict[str, Any]:
     """Run chunks until ``target`` transitions (train) or episodes (demos) exist, then merge them."""
-    from tqdm import tqdm
+    from actionbind.progress import progress_bar
 
     if int(workers) < 1:
         raise ActionbindError(f"workers must be >= 1, got {workers}")
@@ -221,7 +221,7 @@ def _collect(job: _Job, out_path: str | os.PathLike, target: int, workers: int, 
     t0 = time.perf_counter()
     used: list[dict] = []
     have = 0
-    bar = tqdm(total=target, desc=f"pickplace {job.kind} {job.task}", unit=f" {unit}s", unit_scale=False,
+    bar = progress_bar(total=target, desc=f"pickplace {job.kind} {job.task}", unit=f" {unit}s", unit_scale=False,
                disable=not progress)
     events, stop = (_progress_events(bar, job.kind, target) if progress else (None, None))
     chunks = _chunks(job, int(workers), events)
@@ -322,7 +322,7 @@ def collect_pickplace_train(out_path: str | os.PathLike, transitions: int = 200_
         config: env settings (default those of docs/protocol.md §P11).
         chunk_size: attempts per chunk file, the unit of resuming (32 attempts take about a minute on one
             core); the data does not depend on it.
-        progress: show a tqdm bar.
+        progress: report progress (a bar on a terminal).
         keep_parts: keep the chunk files after the merge.
 
     Returns:
