@@ -302,12 +302,45 @@ def eval_lock(run_dir: str | os.PathLike, save: bool) -> Lock | contextlib.nullc
     return run_lock(run_dir, "`actionbind eval --no-save` reads it without writing")
 
 
+def file_sha256(path: str | os.PathLike) -> str:
+    """The SHA-256 of a file's bytes, in hex."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+TRAINER_STATE_KEYS = ("optimizer", "shuffle_rng", "negatives_rng", "torch_rng", "epoch", "best_score", "step")
+
+
+def load_trainer_state(path: str | os.PathLike) -> dict[str, Any]:
+    """A run's ``trainer_state.pt``, read without executing anything: only tensors, numbers, strings and
+    containers of them are accepted (``torch.load(weights_only=True)``), so a crafted file is refused."""
+    import pickle
+
+    try:
+        st = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ActionbindError(f"{path}: refused, it holds more than tensors, numbers and strings (a file made to run "
+                              f"code when loaded?): {first[:160]}") from None
+    except (RuntimeError, EOFError, OSError, ValueError) as e:
+        raise ActionbindError(f"{path}: not a readable trainer state ({type(e).__name__}: "
+                              f"{str(e).strip().splitlines()[0][:160] if str(e).strip() else 'empty'})") from None
+    if not isinstance(st, dict) or any(k not in st for k in TRAINER_STATE_KEYS):
+        raise ActionbindError(f"{path}: not a trainer state (expected the keys {', '.join(TRAINER_STATE_KEYS)})")
+    return st
+
+
 def epochs_done(run_dir: str | os.PathLike) -> int:
     """Number of finished epochs of a run folder (0 when no epoch has finished)."""
     path = Path(run_dir) / "trainer_state.pt"
     if not path.exists():
         return 0
-    return int(torch.load(path, map_location="cpu", weights_only=False)["epoch"]) + 1
+    return int(load_trainer_state(path)["epoch"]) + 1
 
 
 def read_jsonl(path: str | os.PathLike) -> list[dict[str, Any]]:

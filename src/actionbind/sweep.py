@@ -401,7 +401,7 @@ def run_sweep(preset_names: list[str], cfg: SweepConfig, overrides: list[str]) -
         open_sweep(sweep_dir, jobs, cfg.results)
         bar = progress.progress_bar(total=len(jobs), initial=len(jobs) - len(todo), desc=f"sweep {sweep_dir.name}",
                                     unit=" jobs",
-                   position=1 if cfg.backend == "local" and cfg.jobs == 1 else 0)
+                                    position=1 if cfg.backend == "local" and cfg.jobs == 1 else 0)
         runner = _run_local if cfg.backend == "local" else _run_ray
         states.update(runner(todo, cfg, sweep_dir, deadline, bar))
         bar.close()

@@ -172,9 +172,20 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
     negatives = np.random.default_rng(cfg.seed)
     start_epoch, best_score, step = 0, math.inf, 0
     state_path = run_dir / "trainer_state.pt"
+    if resume is not None and not state_path.exists():
+        logged = [r["epoch"] for r in runs.read_jsonl(run_dir / "metrics.jsonl") if "epoch" in r]
+        if logged:
+            raise ActionbindError(f"{state_path} is missing, but {run_dir / 'metrics.jsonl'} logs {len(logged)} "
+                                  "finished epochs: refusing to start the run again at epoch 0")
     if resume is not None and state_path.exists():
-        st = torch.load(state_path, map_location="cpu", weights_only=False)
-        model.load_state_dict(load_file(str(run_dir / "last.safetensors")))
+        st = runs.load_trainer_state(state_path)
+        last = run_dir / "last.safetensors"
+        if not last.exists():
+            raise ActionbindError(f"{last} is missing: the run folder's checkpoint is incomplete")
+        if "last_sha256" in st and runs.file_sha256(last) != st["last_sha256"]:
+            raise ActionbindError(f"{last} is not the weights {state_path} was saved with (a checkpoint cut "
+                                  f"short, e.g. by a full disk): refusing to resume on a mismatched pair")
+        model.load_state_dict(load_file(str(last)))
         opt.load_state_dict(st["optimizer"])
         shuffle.set_state(st["shuffle_rng"])
         negatives.bit_generator.state = st["negatives_rng"]
@@ -243,9 +254,11 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
             # -- checkpoint (weights first, trainer state last: a state file always has its weights) ------
             runs.save_weights(model.state_dict(), run_dir / "last.safetensors")
             runs.save_weights(best_state, run_dir / "model.safetensors")
+            # the state names the weights it goes with, so a resume detects a pair cut apart by a failed write
             runs.save_torch({"optimizer": opt.state_dict(), "shuffle_rng": shuffle.get_state(),
                              "negatives_rng": negatives.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                             "epoch": epoch, "best_score": best_score, "step": step}, state_path)
+                             "epoch": epoch, "best_score": best_score, "step": step,
+                             "last_sha256": runs.file_sha256(run_dir / "last.safetensors")}, state_path)
             # "loss" is the paper code's selection score, sum(batch losses) / N; mean_batch_loss is readable.
             record = {"epoch": epoch, "step": step, "loss": score, "mean_batch_loss": total.item() / batches,
                       "best_loss": best_score, "improved": improved, "loss_spike": spike,

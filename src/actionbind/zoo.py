@@ -17,7 +17,6 @@ The zoo folder is ``$ACTIONBIND_ZOO`` when set, else ``zoo/`` of the source chec
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from pathlib import Path
@@ -43,12 +42,7 @@ def entry_path(zoo: str | os.PathLike, row: str, seed: int) -> Path:
     return Path(zoo) / row / f"seed{seed}.safetensors"
 
 
-def sha256(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+sha256 = runs.file_sha256
 
 
 def shipped_state(state: dict[str, torch.Tensor], buffers: set[str]) -> dict[str, torch.Tensor]:
