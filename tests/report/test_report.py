@@ -95,10 +95,14 @@ def test_report_writes_tables_figures_and_readme(tmp_path):
 def test_atari_objects_table_names_each_objects_slot(tmp_path):
     rec = fake_record("pong-hard", 0, 90.0, binding=0.8)
     rec["eval"]["slot_fit"].update(objects=["agent paddle", "ball"], r2_assigned=[0.97, 0.41])
+    rec["eval"]["dedup"] = "mask"
+    for h in ("1", "5", "10"):
+        rec["eval"]["horizons"][h]["dedup_rank1"] = {"hits@1": 0.925, "mrr": 0.95}
     plain = fake_record("shapes-hard", 0, 99.0, binding=0.9)                   # grid worlds: objects not named
     text = report.build_report([rec, plain], tmp_path / "figs", "figs")
     assert "## What the slots track (Atari)" in text
     assert "| pong-hard | 0 | agent paddle 0.97 (1), ball 0.41 (0) | 80.0 |" in text
+    assert "| pong-hard | 1 | mask / rank1 | 90.0 / 92.5 | 90.0 / 92.5 | 90.0 / 92.5 |" in text
     assert "| shapes-hard | 0 |" not in text.split("## What the slots track")[1].split("##")[0]
 
 

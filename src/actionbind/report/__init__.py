@@ -24,7 +24,7 @@ from typing import Sequence
 from actionbind import runs
 from actionbind.errors import ActionbindError
 from actionbind.metrics.binding import TRACKED_R2
-from actionbind.report.compare import ci_markdown, objects_markdown, records_csv
+from actionbind.report.compare import ci_markdown, dedup_markdown, objects_markdown, records_csv
 from actionbind.report.figures import plot_attention, plot_fig1, plot_fit, plot_losses, plot_slots, plot_table1
 from actionbind.report.tables import (binding_markdown, fig1_markdown, fig1_points, group, per_seed_markdown,
                                       table1_markdown, hours, unseen_markdown)
@@ -62,6 +62,12 @@ def build_report(records: list[dict], figures: Path, link_base: str) -> str:
         if ci:
             out += ["95% confidence intervals of our mean Hits@1 (Student t over seeds; one seed gives none), beside "
                     "the paper's mean ± std:", "", ci, ""]
+    dd = dedup_markdown(rows)
+    if dd:
+        out += ["## Dedup rules (Atari)", "",
+                "Hits@1 (%, mean over seeds) under the rule the rows use (`mask`: candidates that share the target's "
+                "RAM are dropped, the paper's wording) and under the rank-1 correction of the authors' ranking code "
+                "(`rank1`: a duplicate at rank 1 counts as a hit); docs/protocol.md §A6.", "", dd, ""]
     objs = objects_markdown(rows)
     if objs:
         out += ["## What the slots track (Atari)", "",

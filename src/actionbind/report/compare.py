@@ -65,6 +65,29 @@ def objects_markdown(rows: dict[str, list[dict]]) -> str:
     return "\n".join(lines)
 
 
+def dedup_markdown(rows: dict[str, list[dict]]) -> str:
+    """Rows evaluated under a state-id dedup rule (Atari): mean Hits@1 over seeds under the run's rule and under
+    the other one (``dedup_<rule>`` of each horizon), side by side."""
+    lines = []
+    for row, recs in rows.items():
+        with_alt = [r for r in recs
+                    if any(k.startswith("dedup_") for k in (r["eval"].get("horizons") or {}).get("1", {}))]
+        if not with_alt:
+            continue
+        alt = next(k for k in with_alt[0]["eval"]["horizons"]["1"] if k.startswith("dedup_"))
+        main = with_alt[0]["eval"].get("dedup", "?")
+        if not lines:
+            lines = ["| row | seeds | rules | " + " | ".join(f"{h}-step H@1" for h in HORIZONS) + " |",
+                     "|---|---|---|" + "---|" * len(HORIZONS)]
+        cells = []
+        for h in HORIZONS:
+            a = [100 * r["eval"]["horizons"][h]["hits@1"] for r in with_alt if h in r["eval"]["horizons"]]
+            b = [100 * r["eval"]["horizons"][h][alt]["hits@1"] for r in with_alt if h in r["eval"]["horizons"]]
+            cells.append(f"{np.mean(a):.1f} / {np.mean(b):.1f}" if a else "-")
+        lines.append(f"| {row} | {len(with_alt)} | {main} / {alt[6:]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 CSV_FIELDS = ("row", "preset", "tag", "seed", *(f"{h}_{m}" for h in HORIZONS for m in ("hits@1", "mrr")),
               "slot_correlation", "binding_accuracy", "zero_shot_rmse_cm", "zero_shot_hits@1", "epochs",
               "train_hours", "precision", "kernels", "git_revision", "weights_sha256", "recorded")
