@@ -54,18 +54,19 @@ def test_resume_cli(data_dir):
     assert epochs == [0, 1]
 
 
-@pytest.mark.parametrize("args,msg", [
-    (["train", "no-such-preset"], "unknown train preset 'no-such-preset'"),
-    (["collect", "nope"], "unknown collect preset"),
-    (["train", "shapes-hard", "--train-data", "missing.h5"], "train data missing.h5: no such file"),
-    (["train", "shapes-hard", "--train-data", "data/train.h5", "--model.num-slots", "0"], "--model.num-slots must be a positive number"),
-    (["train", "shapes-indexed", "--train-data", "data/train.h5", "--model.action-dim", "14"], "action_dim"),
-    (["eval", "runs/does-not-exist"], "not a run folder"),
-    (["collect", "shapes-train", "--env-id", "actionbind/Nope-v0", "--out", "x.h5"], "unknown env"),
+@pytest.mark.parametrize("args,code,msg", [
+    (["train", "no-such-preset"], 2, "unknown train preset 'no-such-preset'"),       # usage errors: exit 2
+    (["collect", "nope"], 2, "unknown collect preset"),
+    (["train", "shapes-hard", "--train-data", "missing.h5"], 1, "train data missing.h5: no such file"),
+    (["train", "shapes-hard", "--train-data", "data/train.h5", "--model.num-slots", "0"], 1,
+     "--model.num-slots must be a positive number"),
+    (["train", "shapes-indexed", "--train-data", "data/train.h5", "--model.action-dim", "14"], 1, "action_dim"),
+    (["eval", "runs/does-not-exist"], 1, "not a run folder"),
+    (["collect", "shapes-train", "--env-id", "actionbind/Nope-v0", "--out", "x.h5"], 1, "unknown env"),
 ])
-def test_bad_input_one_line_error(data_dir, args, msg):
+def test_bad_input_one_line_error(data_dir, args, code, msg):
     p = run(*args, cwd=data_dir, ok=False)
-    assert p.returncode == 1
+    assert p.returncode == code
     lines = [x for x in p.stderr.strip().splitlines() if x.strip()]
     assert len(lines) == 1 and msg in lines[0], p.stderr
 

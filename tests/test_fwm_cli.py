@@ -68,8 +68,8 @@ def test_train_eval_baseline_without_simulator(pp_dir):
     assert epoch["fit_train"] > 0 and epoch["fit_eval"]["no_change"] > 0 and np.isfinite(epoch["fit_eval"]["model"])
     files = {f.name: f.stat().st_mtime_ns for f in (d / "runs/fwm").iterdir()}
     p = run("eval", "runs/fwm", "--data", "data/demos.h5", "--no-ranking", "--probe-epochs", "1", "--no-save",
-            "--device", "cpu", cwd=d)
-    assert '"probe"' in p.stdout
+            "--device", "cpu", "--json", "fwm-eval.json", cwd=d)
+    assert "RMSE" in p.stdout and "probe" in json.loads((d / "fwm-eval.json").read_text())
     assert {f.name: f.stat().st_mtime_ns for f in (d / "runs/fwm").iterdir()} == files   # nothing written
     p = run("eval", "runs/fwm", "--data", "data/train.h5", "--no-ranking", "--copies", "0", cwd=d, ok=False)
     assert p.returncode == 1 and "copies" in p.stderr

@@ -24,13 +24,13 @@ def test_plain_lines_off_a_terminal():
     assert text.splitlines()[-1].startswith("collect: 10/10 episodes (100%)") and "attempts=20" in text
 
 
-def test_a_line_a_minute_by_default_and_none_when_disabled():
+def test_a_line_at_the_start_then_a_minute_by_default_and_none_when_disabled():
     out = io.StringIO()
     bar = progress.progress_bar(total=1000, desc="train", file=out)
     for _ in range(1000):
         bar.update(1)
     bar.close()
-    assert out.getvalue().count("\n") == 1                    # only the closing line within the first minute
+    assert out.getvalue().count("\n") == 2                    # the first update's line and the closing one
     quiet = io.StringIO()
     with progress.progress_bar(total=5, file=quiet, disable=True) as b:
         b.update(5)

@@ -21,7 +21,10 @@ def start(args, cwd):
     p = subprocess.Popen([sys.executable, "-m", "actionbind.cli", *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, start_new_session=True)
     err: list[str] = []
-    threading.Thread(target=lambda: err.extend(iter(lambda: p.stderr.read(64), "")), daemon=True).start()
+    # os.read returns what has been written so far (a progress line is shorter than a fixed-size read)
+    fd = p.stderr.fileno()
+    threading.Thread(target=lambda: err.extend(b.decode(errors="replace") for b in iter(lambda: os.read(fd, 4096), b"")),
+                     daemon=True).start()
     return p, err
 
 

@@ -2,8 +2,8 @@
 
 Piped to a file (a sweep's log, CI, ``nohup``), a tqdm bar writes a carriage-return update several times a
 second, and the log fills with them. :func:`progress_bar` takes tqdm's arguments and returns a tqdm bar when
-standard error is a terminal, else a :class:`PlainProgress` that prints one line a minute (and one at the end)
-with the same counts, rate and postfix.
+standard error is a terminal, else a :class:`PlainProgress` that prints a line at the first update (the work has
+started), then one a minute and one at the end, with the same counts, rate and postfix.
 """
 
 from __future__ import annotations
@@ -42,8 +42,9 @@ class PlainProgress:
         self._last = time.monotonic()
 
     def update(self, n: int = 1) -> None:
+        first = self.n == self._start_n
         self.n += n
-        if not self.disable and time.monotonic() - self._last >= self.interval:
+        if not self.disable and (first or time.monotonic() - self._last >= self.interval):
             self._emit()
 
     def set_postfix(self, ordered_dict: dict | None = None, refresh: bool = True, **kwargs: Any) -> None:

@@ -91,7 +91,7 @@ def test_cli(shapes_data, capsys, tmp_path):
     assert main(["ceiling", str(ev), "--keep", str(width)]) == 1
     assert f"indices must lie in [0, {width})" in capsys.readouterr().err
     assert main(["ceiling", str(ev), "--keep", "0", "--horizons", "11"]) == 1
-    assert main(["ceiling", str(ev)]) == 1
+    assert main(["ceiling", str(ev)]) == 2                                          # a usage error
     assert "usage: actionbind ceiling" in capsys.readouterr().err
     assert main(["ceiling", str(tmp_path / "missing.h5"), "--keep", "0"]) == 1
     assert "dataset not found" in capsys.readouterr().err
