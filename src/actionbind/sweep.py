@@ -24,6 +24,7 @@ import hashlib
 import json
 import multiprocessing as mp
 import os
+import re
 import statistics
 import sys
 import time
@@ -313,6 +314,21 @@ def _run_local(todo: list[dict[str, Any]], cfg: SweepConfig, sweep_dir: Path, de
     return states
 
 
+_RAY_ADDRESS = re.compile(r"^(?:ray://)?(?P<host>[A-Za-z0-9](?:[A-Za-z0-9.-]*[A-Za-z0-9])?|\[[0-9A-Fa-f:.]+\])"
+                          r":(?P<port>[0-9]{1,5})$")
+
+
+def check_ray_address(address: str) -> None:
+    """Refuse a malformed ``--address`` before Ray starts: empty, ``auto``, or ``[ray://]HOST:PORT`` with a port
+    in 1..65535."""
+    if address in ("", "auto"):
+        return
+    m = _RAY_ADDRESS.match(address)
+    if not m or not 1 <= int(m.group("port")) <= 65535:
+        raise ActionbindError(f"--address {address!r} is not a Ray address (expected auto, HOST:PORT or "
+                              "ray://HOST:PORT with a port in 1..65535)")
+
+
 def _run_ray(todo: list[dict[str, Any]], cfg: SweepConfig, sweep_dir: Path, deadline: float | None,
              bar) -> dict[str, str]:
     try:
@@ -365,6 +381,7 @@ def run_sweep(preset_names: list[str], cfg: SweepConfig, overrides: list[str]) -
         raise ActionbindError(f"--jobs must be 1..{cores} (one job per core at most on this machine), got {cfg.jobs}")
     if cfg.cpus_per_job < 1 or cfg.gpus_per_job < 0:
         raise ActionbindError("--cpus-per-job must be >= 1 and --gpus-per-job >= 0")
+    check_ray_address(cfg.address)
     deadline = time.time() + cfg.max_hours * 3600 if cfg.max_hours else None
     default_name = "_".join(dict.fromkeys(preset_names)) + (f"+{cfg.tag}" if cfg.tag else "")
     sweep_dir = Path(cfg.out or Path("sweeps") / default_name)
