@@ -104,3 +104,20 @@ def test_the_demo_evaluates_the_shipped_models_first(shipped, tmp_path, monkeypa
     res = rows["shapes-hard (shipped, seed 0)"]
     assert set(res["horizons"]) == {"1", "5", "10"} and "binding" in res
     assert "the attention's argmax is the moved object's slot" in out
+
+
+def test_the_readme_zoo_example_runs_as_written(shipped, tmp_path, monkeypatch):
+    import re
+    from pathlib import Path
+
+    root, info = shipped
+    for row, seed in (("pong-cswm", 0), ("shapes-hard", 3)):      # the rows and seeds the example names
+        (tmp_path / "zoo" / row).mkdir(parents=True)
+        shutil.copy(info["file"], tmp_path / "zoo" / row / f"seed{seed}.safetensors")
+    monkeypatch.setenv("ACTIONBIND_ZOO", str(tmp_path / "zoo"))
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", readme.split("## Use as a library", 1)[1], re.S)
+    code = next(b for b in blocks if "load_pretrained" in b)
+    scope: dict = {}
+    exec(compile(code, "README.md", "exec"), scope)
+    assert scope["run"].config.model.binding == "hard"
