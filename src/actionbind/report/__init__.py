@@ -73,7 +73,8 @@ def build_report(records: list[dict], figures: Path, link_base: str) -> str:
         out += ["## What the slots track (Atari)", "",
                 "Each slot is fitted to the RAM position of each object (Pong: the agent's paddle, the ball, the "
                 "computer's paddle; Space Invaders: the agent's cannon; docs/protocol.md §E1) and assigned "
-                "one-to-one; for soft and hard attention, the share of transitions whose attention argmax is the agent's slot.",
+                "one-to-one; for soft and hard attention, the share of transitions whose attention argmax is the "
+                "agent's slot.",
                 "", objs, ""]
     b = binding_markdown(rows)
     if b:
