@@ -21,8 +21,9 @@ def tiny_cfg(data, tmp_path, **kw):
 def test_run_folder_contents(shapes_data, tmp_path):
     run = train_mod.train(tiny_cfg(shapes_data[0], tmp_path, run_name="r"), preset="shapes-hard", progress=False)
     for name in ("config.json", "metadata.json", "metrics.jsonl", "model.safetensors", "last.safetensors",
-                 "trainer_state.pt"):
+                 "checkpoint/LATEST", "checkpoint/epoch-000001/trainer_state.pt"):
         assert (run / name).exists(), name
+    assert sorted(p.name for p in (run / "checkpoint").iterdir()) == ["LATEST", "epoch-000001"]  # older commit gone
     assert any((run / "tb").iterdir())
     meta = json.loads((run / "metadata.json").read_text())
     assert meta["precision"] == "fp32" and "torch" in meta["versions"] and meta["git_revision"]

@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from actionbind import presets, zoo
+from actionbind import checkpoint, presets, zoo
 from actionbind.data.collect import collect_gridworld
 from actionbind.evaluate.gridworld import evaluate
 from actionbind.report.tables import format_table
@@ -80,7 +80,7 @@ def run_demo(cfg: DemoConfig) -> dict:
                        run_name=f"{name}__seed{cfg.seed}__e{base.epochs}")
         run_dir = Path(tcfg.out_dir) / tcfg.run_name
         t = time.perf_counter()
-        if (run_dir / "trainer_state.pt").exists():
+        if checkpoint.exists(run_dir):
             train(None, resume=run_dir)  # type: ignore[arg-type]  # finish (or no-op) an earlier demo run
         else:
             train(tcfg, preset=name)

@@ -10,7 +10,7 @@
         tb/                  TensorBoard event files
         model.safetensors    selected weights (lowest training loss so far; final after training)
         last.safetensors     weights at the end of the last finished epoch
-        trainer_state.pt     optimiser state, RNG states, epoch, best score (for --resume)
+        checkpoint/          the last committed epoch, for --resume (:mod:`actionbind.checkpoint`)
         eval.json            results of `actionbind eval` / the end-of-training evaluation
         probe.safetensors    pick and place: the position probe of the last evaluation
         attention-<task>.*   pick and place, soft attention: weights along the demos (npz, json, png)
@@ -34,7 +34,7 @@ from typing import Any, Callable
 import torch
 from safetensors.torch import load_file, save_file
 
-from actionbind import __version__
+from actionbind import __version__, checkpoint
 from actionbind.config import TrainConfig, to_dict, train_config_from_dict
 from actionbind.errors import ActionbindError
 
@@ -78,10 +78,6 @@ def atomic_save_npz(path: str | os.PathLike, arrays: dict[str, Any]) -> None:
 def save_weights(state: dict[str, torch.Tensor], path: str | os.PathLike) -> None:
     tensors = {k: v.detach().cpu().contiguous() for k, v in state.items()}
     atomic_write(path, lambda tmp: save_file(tensors, tmp))
-
-
-def save_torch(obj: Any, path: str | os.PathLike) -> None:
-    atomic_write(path, lambda tmp: torch.save(obj, tmp))
 
 
 def cpu_seconds() -> float:
@@ -137,7 +133,7 @@ def new_run_dir(cfg: TrainConfig, preset: str) -> Path:
     path = Path(cfg.out_dir) / name
     if path.exists() and not path.is_dir():
         raise ActionbindError(f"run folder {path} is a file; pass another --run-name or --out-dir")
-    if (path / "trainer_state.pt").exists():
+    if checkpoint.exists(path):
         raise ActionbindError(f"run folder {path} already holds a run; use `actionbind train --resume {path}` or "
                               "another --run-name")
     try:
@@ -313,34 +309,16 @@ def file_sha256(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-TRAINER_STATE_KEYS = ("optimizer", "shuffle_rng", "negatives_rng", "torch_rng", "epoch", "best_score", "step")
-
-
-def load_trainer_state(path: str | os.PathLike) -> dict[str, Any]:
-    """A run's ``trainer_state.pt``, read without executing anything: only tensors, numbers, strings and
-    containers of them are accepted (``torch.load(weights_only=True)``), so a crafted file is refused."""
-    import pickle
-
-    try:
-        st = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise ActionbindError(f"{path}: refused, it holds more than tensors, numbers and strings (a file made to run "
-                              f"code when loaded?): {first[:160]}") from None
-    except (RuntimeError, EOFError, OSError, ValueError) as e:
-        raise ActionbindError(f"{path}: not a readable trainer state ({type(e).__name__}: "
-                              f"{str(e).strip().splitlines()[0][:160] if str(e).strip() else 'empty'})") from None
-    if not isinstance(st, dict) or any(k not in st for k in TRAINER_STATE_KEYS):
-        raise ActionbindError(f"{path}: not a trainer state (expected the keys {', '.join(TRAINER_STATE_KEYS)})")
-    return st
-
-
-def epochs_done(run_dir: str | os.PathLike) -> int:
-    """Number of finished epochs of a run folder (0 when no epoch has finished)."""
-    path = Path(run_dir) / "trainer_state.pt"
-    if not path.exists():
-        return 0
-    return int(load_trainer_state(path)["epoch"]) + 1
+def trim_metrics(path: Path, epoch: int, row: dict[str, Any] | None) -> None:
+    """Make ``metrics.jsonl`` end at the checkpoint a run resumes from: rows of later epochs (logged after a
+    commit that did not finish) go, and the checkpoint's own row comes back if the run stopped between its
+    commit and the log line. Other rows (evaluations) stay."""
+    rows = read_jsonl(path)
+    kept = [r for r in rows if "epoch" not in r or not isinstance(r["epoch"], int) or r["epoch"] <= epoch]
+    if row is not None and not any(r.get("epoch") == epoch for r in kept):
+        kept.append(row)
+    if kept != rows:
+        atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in kept))
 
 
 def read_jsonl(path: str | os.PathLike) -> list[dict[str, Any]]:

@@ -21,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load_file
 
 from actionbind.config import TrainConfig, to_dict
 from actionbind.data import training_set
@@ -32,7 +31,7 @@ from actionbind.models import build_model
 from actionbind.models.kernels import resolve_kernels, set_kernels
 from actionbind.models.loss import contrastive_loss, energy_norm
 from actionbind.precision import autocast, resolve_device, resolve_precision, tune_cpu_allocator
-from actionbind import interrupt, runs
+from actionbind import checkpoint, interrupt, runs
 from actionbind.progress import progress_bar, write as write_message
 
 
@@ -128,11 +127,14 @@ def train(cfg: TrainConfig, preset: str = "", resume: str | Path | None = None, 
         return _train(cfg, preset, run_dir, resume is not None, progress, stop_after_epoch, deadline)
     except BaseException as e:
         lock.release()
-        done = runs.epochs_done(run_dir)
+        try:
+            done = checkpoint.epochs_done(run_dir)
+        except ActionbindError:                            # a damaged checkpoint: keep the folder as it is
+            done = -1
         if created and done == 0:                          # nothing worth keeping: no orphan folder
             shutil.rmtree(run_dir, ignore_errors=True)
         if isinstance(e, KeyboardInterrupt):
-            e.resume_hint = (f"{done} epochs are saved: continue with `actionbind train --resume {run_dir}`" if done
+            e.resume_hint = (f"{done} epochs are saved: continue with `actionbind train --resume {run_dir}`" if done > 0
                              else "no epoch had finished" + (" (the run folder was removed)" if created else ""))
         raise
     finally:
@@ -171,30 +173,24 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
     shuffle = torch.Generator().manual_seed(cfg.seed)
     negatives = np.random.default_rng(cfg.seed)
     start_epoch, best_score, step = 0, math.inf, 0
-    state_path = run_dir / "trainer_state.pt"
-    if resume is not None and not state_path.exists():
+    ckpt = checkpoint.load(run_dir) if resume is not None else None
+    if resume is not None and ckpt is None:
         logged = [r["epoch"] for r in runs.read_jsonl(run_dir / "metrics.jsonl") if "epoch" in r]
         if logged:
-            raise ActionbindError(f"{state_path} is missing, but {run_dir / 'metrics.jsonl'} logs {len(logged)} "
+            raise ActionbindError(f"{run_dir} has no checkpoint, but {run_dir / 'metrics.jsonl'} logs {len(logged)} "
                                   "finished epochs: refusing to start the run again at epoch 0")
-    if resume is not None and state_path.exists():
-        st = runs.load_trainer_state(state_path)
-        last = run_dir / "last.safetensors"
-        if not last.exists():
-            raise ActionbindError(f"{last} is missing: the run folder's checkpoint is incomplete")
-        if "last_sha256" in st and runs.file_sha256(last) != st["last_sha256"]:
-            raise ActionbindError(f"{last} is not the weights {state_path} was saved with (a checkpoint cut "
-                                  f"short, e.g. by a full disk): refusing to resume on a mismatched pair")
-        model.load_state_dict(load_file(str(last)))
+    if ckpt is not None:
+        st = ckpt.state
+        model.load_state_dict(ckpt.last)
         opt.load_state_dict(st["optimizer"])
         shuffle.set_state(st["shuffle_rng"])
         negatives.bit_generator.state = st["negatives_rng"]
         torch.set_rng_state(st["torch_rng"])
         start_epoch, best_score, step = st["epoch"] + 1, st["best_score"], st["step"]
+        runs.trim_metrics(run_dir / "metrics.jsonl", ckpt.epoch, ckpt.record)
     if start_epoch >= cfg.epochs:
         return run_dir
-    best_state = (load_file(str(run_dir / "model.safetensors")) if start_epoch > 0
-                  else {k: v.detach().clone() for k, v in model.state_dict().items()})
+    best_state = ckpt.best if ckpt is not None else {k: v.detach().clone() for k, v in model.state_dict().items()}
     meta = runs.run_metadata(device=str(device), precision=precision, allocator=allocator, kernels=kernels,
                              preset=preset,
                              transitions=N, train_data_digest=data_digest,
@@ -251,14 +247,6 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
             if improved or not cfg.select_best:
                 best_score = min(best_score, score)
                 best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-            # -- checkpoint (weights first, trainer state last: a state file always has its weights) ------
-            runs.save_weights(model.state_dict(), run_dir / "last.safetensors")
-            runs.save_weights(best_state, run_dir / "model.safetensors")
-            # the state names the weights it goes with, so a resume detects a pair cut apart by a failed write
-            runs.save_torch({"optimizer": opt.state_dict(), "shuffle_rng": shuffle.get_state(),
-                             "negatives_rng": negatives.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                             "epoch": epoch, "best_score": best_score, "step": step,
-                             "last_sha256": runs.file_sha256(run_dir / "last.safetensors")}, state_path)
             # "loss" is the paper code's selection score, sum(batch losses) / N; mean_batch_loss is readable.
             record = {"epoch": epoch, "step": step, "loss": score, "mean_batch_loss": total.item() / batches,
                       "best_loss": best_score, "improved": improved, "loss_spike": spike,
@@ -266,6 +254,17 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
             if fit_idx is not None:   # train mode: the epoch's positive energies; eval mode: the fixed sample
                 record["fit_train"] = pos.item() / N / energy_norm(cfg.sigma)
                 record["fit_eval"] = eval_mode_fit(model, data, fit_idx, device, precision)
+            # -- checkpoint: weights, optimiser, RNG states and this row, committed together --------------
+            state = {"optimizer": opt.state_dict(), "shuffle_rng": shuffle.get_state(),
+                     "negatives_rng": negatives.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                     "epoch": epoch, "best_score": best_score, "step": step}
+            try:
+                checkpoint.save(run_dir, last=model.state_dict(), best=best_state, state=state, record=record)
+            except OSError as e:
+                saved = checkpoint.epochs_done(run_dir) - 1          # the commit may have landed before the error
+                kept = f"the checkpoint of epoch {saved} is whole" if saved >= 0 else "no epoch is saved yet"
+                raise ActionbindError(f"{run_dir}: cannot save the checkpoint of epoch {epoch} "
+                                      f"({e.strerror or e}); {kept}") from None
             runs.append_jsonl(run_dir / "metrics.jsonl", record)
             # TensorBoard's epoch/<name> is metrics.jsonl's <name> (train/<part>: batch values every log_every steps)
             scalars = {k: record[k] for k in ("loss", "mean_batch_loss", "best_loss", "seconds", "cpu_seconds",
