@@ -134,6 +134,7 @@ CASES = [
     (["sweep", "shapes-hard", "--max-hours", "-1"], 1, "--max-hours must be >= 0"),
     (["sweep", "shapes-hard", "--backend", "ray", "--address", "not-a-host:xx"], 1, "is not a Ray address"),
     (["sweep", "shapes-hard", "--backend", "ray", "--address", "head:70000"], 1, "port in 1..65535"),
+    (["sweep", "shapes-hard", "--backend", "ray", "--connect-timeout", "0"], 1, "--connect-timeout must be > 0"),
     (["sweep", "shapes-hard"], 1, "missing datasets"),
     (["sweep", "shapes-hard", "--epochs", "0", "--train-data", "data/train.h5"], 1, "--epochs must be a positive"),
     (["sweep", "shapes-hard", "--no-such-flag", "1"], 1, "do not parse"),

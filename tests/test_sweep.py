@@ -158,7 +158,8 @@ def test_record_of_another_config_is_not_overwritten(work, tmp_path):
     other = dict(job["config"], lr=1.0)
     store = tmp_path / "res"
     results.write_record(store, {"format": results.FORMAT, "format_version": 1, "row": job["row"], "seed": 0,
-                                 "config": other})
+                                 "preset": "shapes-hard", "tag": "t", "overrides": TINY, "config": other,
+                                 "epochs": [], "eval": {}})
     with pytest.raises(ActionbindError, match="recorded with other settings"):
         sweep.status(job, str(store))
 
@@ -188,6 +189,7 @@ def test_ray_backend_names_an_unreachable_cluster(work, monkeypatch):
         raise ray.exceptions.AuthenticationError("Token authentication is enabled but no token was found.\nmore")
 
     monkeypatch.setattr(ray, "init", refuse)
+    monkeypatch.setattr(sweep, "reach_ray", lambda address, timeout: None)   # a cluster answers, then refuses
     cfg = sweep.SweepConfig(seeds="0", backend="ray", address="10.0.0.9:6379", results="res", out="sw")
     with pytest.raises(ActionbindError, match=r"^cannot join the Ray cluster at 10.0.0.9:6379: Token auth.*found\.$"):
         sweep.run_sweep(["shapes-cswm"], cfg, TINY + data_args())

@@ -20,6 +20,7 @@ or a cluster (``--address``), with run folders on a path every node sees. Record
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import multiprocessing as mp
@@ -34,7 +35,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 
-from actionbind import interrupt, presets, progress, results, runs
+from actionbind import checkpoint, interrupt, presets, progress, results, runs
 from actionbind.config import TrainConfig, to_dict
 from actionbind.errors import ActionbindError, UsageError
 
@@ -67,6 +68,8 @@ class SweepConfig:
     """Collect missing datasets that a collect preset writes, once, before the jobs (else stop and say how)."""
     address: str = ""
     """Ray: address of an existing cluster (e.g. 10.0.0.1:6379 or auto); empty starts a local instance."""
+    connect_timeout: float = 15.0
+    """Ray: seconds to wait for the cluster at --address to answer before giving up with an error."""
     cpus_per_job: int = 2
     """Ray: CPUs each task requests (and torch threads it uses)."""
     gpus_per_job: float = 0.0
@@ -123,26 +126,6 @@ def plan(preset_names: list[str], cfg: SweepConfig, overrides: list[str], sweep_
     return jobs
 
 
-NOT_SETTINGS = ("env", "log_every", "track", "track_project")
-"""Config fields that change no result (checks, logging): ignored when a rerun is compared with a manifest or
-a record, so a sweep continues across versions that added them."""
-
-
-def canonical(config: dict[str, Any]) -> dict[str, Any]:
-    """A config dict in the current layout, without :data:`NOT_SETTINGS` (what a rerun must match)."""
-    from actionbind.config import train_config_from_dict
-
-    return {k: v for k, v in to_dict(train_config_from_dict(config)).items() if k not in NOT_SETTINGS}
-
-
-def _first_difference(a: Any, b: Any, path: str = "") -> str:
-    if isinstance(a, dict) and isinstance(b, dict):
-        for k in sorted(set(a) | set(b)):
-            if a.get(k) != b.get(k):
-                return _first_difference(a.get(k), b.get(k), f"{path}.{k}" if path else k)
-    return f"{path}: {a!r} -> {b!r}"
-
-
 def open_sweep(sweep_dir: Path, jobs: list[dict[str, Any]], store: str) -> list[dict[str, Any]]:
     """Create the manifest, or check the planned jobs against an existing one and add new jobs to it."""
     path = sweep_dir / "manifest.json"
@@ -158,9 +141,10 @@ def open_sweep(sweep_dir: Path, jobs: list[dict[str, Any]], store: str) -> list[
     known = {j["name"]: j for j in manifest["jobs"]}
     for job in jobs:
         old = known.get(job["name"])
-        if old is not None and canonical(old["config"]) != canonical(job["config"]):
+        before, now = (results.canonical(old["config"]), results.canonical(job["config"])) if old else (0, 0)
+        if before != now:
             raise ActionbindError(f"sweep {sweep_dir} already has job {job['name']} with other settings "
-                                  f"({_first_difference(canonical(old['config']), canonical(job['config']))}); "
+                                  f"({results.first_difference(before, now)}); "
                                   "use another --out")
         if old is None:
             manifest["jobs"].append(job)
@@ -174,12 +158,12 @@ def status(job: dict[str, Any], store: str) -> tuple[str, int]:
     rec_path = results.record_path(store, job["row"], job["seed"])
     if rec_path.exists():
         rec = results.read_record(rec_path)
-        recorded, wanted = canonical(rec["config"]), canonical(job["config"])
+        recorded, wanted = results.canonical(rec["config"]), results.canonical(job["config"])
         if recorded != wanted:
             raise ActionbindError(f"{rec_path} was recorded with other settings "
-                                  f"({_first_difference(recorded, wanted)}); move it or use --tag")
+                                  f"({results.first_difference(recorded, wanted)}); move it or use --tag")
         return "done", 0
-    done = runs.epochs_done(Path(job["config"]["out_dir"]) / job["name"])
+    done = checkpoint.epochs_done(Path(job["config"]["out_dir"]) / job["name"])
     if done >= job["config"]["epochs"]:
         return "trained", done
     return ("partial" if done else "new"), done
@@ -217,14 +201,14 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
     run_dir = Path(cfg.out_dir) / cfg.run_name
     deadline = spec.get("deadline")
     if deadline and time.time() >= deadline:
-        return {"status": "stopped", "epochs_done": runs.epochs_done(run_dir)}
+        return {"status": "stopped", "epochs_done": checkpoint.epochs_done(run_dir)}
     t0 = time.time()
-    if runs.epochs_done(run_dir) < cfg.epochs:
-        if (run_dir / "trainer_state.pt").exists():
+    if checkpoint.epochs_done(run_dir) < cfg.epochs:
+        if checkpoint.exists(run_dir):
             train(None, resume=run_dir, progress=spec["progress"], deadline=deadline)  # type: ignore[arg-type]
         else:
             train(cfg, preset=job["preset"], progress=spec["progress"], deadline=deadline)
-    done = runs.epochs_done(run_dir)
+    done = checkpoint.epochs_done(run_dir)
     if done < cfg.epochs:
         return {"status": "stopped", "epochs_done": done, "seconds": time.time() - t0}
     evaluation = evaluate_run(run_dir) or {}
@@ -260,6 +244,37 @@ def _job_process(spec: dict[str, Any], out_path: str) -> None:
     runs.atomic_write_text(out_path, json.dumps(outcome))
 
 
+def claim_records(todo: list[dict[str, Any]], store: str, held: contextlib.ExitStack,
+                  states: dict[str, str]) -> list[dict[str, Any]]:
+    """The jobs of ``todo`` whose records this sweep may write: each one's record lock is taken (and kept in
+    ``held`` until the sweep ends); a job another live sweep holds is skipped (state ``busy``), and one whose
+    record appeared meanwhile is ``done``."""
+    mine = []
+    for job in todo:
+        lock = results.record_lock(store, job["row"], job["seed"])
+        for folder in (lock.path.parent.parent, lock.path.parent):   # a sweep that writes nothing leaves no trace
+            if not folder.exists():
+                held.callback(_remove_if_empty, folder)
+        try:
+            held.enter_context(lock)
+        except ActionbindError as e:
+            progress.write(f"sweep: {job['name']} skipped: {e}")
+            states[job["name"]] = "busy"
+            continue
+        if results.record_path(store, job["row"], job["seed"]).exists():
+            states[job["name"]] = "done"
+            continue
+        mine.append(job)
+    return mine
+
+
+def _remove_if_empty(folder: Path) -> None:
+    try:
+        folder.rmdir()
+    except OSError:
+        pass
+
+
 def _log(sweep_dir: Path, **event: Any) -> None:
     runs.append_jsonl(sweep_dir / "sweep.jsonl", {"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **event})
 
@@ -268,9 +283,12 @@ def _finish(job: dict[str, Any], outcome: dict[str, Any], sweep_dir: Path, store
     state = outcome.get("status", "failed")
     extra = {k: v for k, v in outcome.items() if k in ("error", "epochs_done", "seconds", "node")}
     if state == "done":
-        path = results.write_record(store, outcome["record"])
-        extra["record"] = str(path)
-        bar.update(1)
+        try:
+            extra["record"] = str(results.write_record(store, outcome["record"]))
+            bar.update(1)
+        except ActionbindError as e:          # the store changed under the sweep: keep the record already there
+            state, outcome = "failed", {**outcome, "error": str(e)}
+            extra["error"] = str(e)
     _log(sweep_dir, job=job["name"], event=state, **extra)
     if state == "failed":
         progress.write(f"sweep: job {job['name']} failed: {outcome.get('error')}")
@@ -329,6 +347,54 @@ def check_ray_address(address: str) -> None:
                               "ray://HOST:PORT with a port in 1..65535)")
 
 
+def reach_ray(address: str, timeout: float) -> None:
+    """Fail fast, in one line, when nothing answers at a Ray ``[ray://]HOST:PORT`` (Ray itself retries for
+    minutes): a TCP connection to it must open within ``timeout`` seconds. ``auto`` and empty are left to Ray."""
+    import socket
+
+    m = _RAY_ADDRESS.match(address)
+    if not m:
+        return
+    host = m.group("host").strip("[]")
+    try:
+        socket.create_connection((host, int(m.group("port"))), timeout=timeout).close()
+    except socket.gaierror as e:
+        raise ActionbindError(f"cannot join the Ray cluster at {address}: unknown host {host!r} ({e.strerror})") from None
+    except TimeoutError:
+        raise ActionbindError(f"cannot join the Ray cluster at {address}: no answer within {timeout:g} s "
+                              "(--connect-timeout)") from None
+    except OSError as e:
+        raise ActionbindError(f"cannot join the Ray cluster at {address}: {e.strerror or e}") from None
+
+
+def join_ray(ray, address: str, timeout: float) -> None:
+    """``ray.init`` for ``address``; joining an existing cluster gives up after ``timeout`` seconds (Ray itself
+    keeps retrying a peer that accepts connections but is no Ray head). It runs in a helper thread so the wait
+    is bounded; Ray then leaves signals to this process's own handlers."""
+    if not address:
+        ray.init(log_to_driver=False)                       # a local instance: nothing to wait for
+        return
+    import threading
+
+    outcome: dict[str, BaseException | None] = {}
+
+    def connect() -> None:
+        try:
+            ray.init(address=address, log_to_driver=False)
+            outcome["error"] = None
+        except BaseException as e:  # noqa: BLE001 -- handed to the caller's thread
+            outcome["error"] = e
+
+    thread = threading.Thread(target=connect, name="ray-connect", daemon=True)
+    thread.start()
+    thread.join(timeout)
+    if "error" not in outcome:
+        raise ActionbindError(f"cannot join the Ray cluster at {address}: no Ray answer within {timeout:g} s "
+                              "(--connect-timeout)")
+    if outcome["error"] is not None:
+        raise outcome["error"]
+
+
 def _run_ray(todo: list[dict[str, Any]], cfg: SweepConfig, sweep_dir: Path, deadline: float | None,
              bar) -> dict[str, str]:
     try:
@@ -336,8 +402,9 @@ def _run_ray(todo: list[dict[str, Any]], cfg: SweepConfig, sweep_dir: Path, dead
     except ImportError:
         raise ActionbindError("the ray backend needs Ray: pip install -e \".[ray]\"") from None
     if not ray.is_initialized():
+        reach_ray(cfg.address, cfg.connect_timeout)
         try:
-            ray.init(address=cfg.address or None, log_to_driver=False)
+            join_ray(ray, cfg.address, cfg.connect_timeout)
         except ConnectionError as e:  # no cluster at the address, or its token authentication refused us
             where = f"the Ray cluster at {cfg.address}" if cfg.address else "a local Ray instance"
             raise ActionbindError(f"cannot join {where}: {str(e).strip().splitlines()[0]}") from None
@@ -382,6 +449,8 @@ def run_sweep(preset_names: list[str], cfg: SweepConfig, overrides: list[str]) -
     if cfg.cpus_per_job < 1 or cfg.gpus_per_job < 0:
         raise ActionbindError("--cpus-per-job must be >= 1 and --gpus-per-job >= 0")
     check_ray_address(cfg.address)
+    if cfg.connect_timeout <= 0:
+        raise ActionbindError(f"--connect-timeout must be > 0 seconds, got {cfg.connect_timeout}")
     deadline = time.time() + cfg.max_hours * 3600 if cfg.max_hours else None
     default_name = "_".join(dict.fromkeys(preset_names)) + (f"+{cfg.tag}" if cfg.tag else "")
     sweep_dir = Path(cfg.out or Path("sweeps") / default_name)
@@ -414,7 +483,8 @@ def run_sweep(preset_names: list[str], cfg: SweepConfig, overrides: list[str]) -
             c = presets.get(presets.COLLECT, name, "collect")
             print(f"sweep: collecting {name}")
             collect_dataset(replace(c, workers=os.cpu_count() or 1) if hasattr(c, "workers") else c)
-    with runs.Lock(sweep_dir / ".lock", f"sweep folder {sweep_dir}"):
+    with runs.Lock(sweep_dir / ".lock", f"sweep folder {sweep_dir}"), contextlib.ExitStack() as held:
+        todo = claim_records(todo, cfg.results, held, states)
         open_sweep(sweep_dir, jobs, cfg.results)
         bar = progress.progress_bar(total=len(jobs), initial=len(jobs) - len(todo), desc=f"sweep {sweep_dir.name}",
                                     unit=" jobs",
