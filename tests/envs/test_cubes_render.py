@@ -8,6 +8,7 @@ import pytest
 from PIL import Image
 
 from actionbind.envs import cubes_fast as cf
+from actionbind.envs import cubes_recipe as recipe
 from actionbind.envs import cubes_render as cr
 
 MPL_OK = (3, 7) <= tuple(int(v) for v in matplotlib.__version__.split(".")[:2]) < (3, 9)
@@ -64,9 +65,9 @@ def test_reference_reused_figure_matches_a_fresh_one():
     positions = FRAME1
     cr.render_cubes_reference(FRAME0)
     reused = cr.render_cubes_reference(positions)
-    fig, ax = cr._new_scene()
-    cr._voxels(ax, positions)
-    canvas = np.ascontiguousarray(cr._draw(fig)[cr.CROP][..., :3])
+    fig, ax = recipe._new_scene()
+    recipe._voxels(ax, positions)
+    canvas = np.ascontiguousarray(recipe._draw(fig)[recipe.CROP][..., :3])
     fresh = np.asarray(Image.fromarray(canvas).resize((50, 50), Image.LANCZOS))
     assert np.array_equal(reused, fresh)
 
@@ -121,13 +122,13 @@ def test_invalid_positions_are_rejected(fast):
 
 
 def test_lanczos_weights_reproduce_pillow(rng):
-    kh, _ = cr._lanczos_weights(cr.CROP_W, 50)
-    kv, _ = cr._lanczos_weights(cr.CROP_H, 50)
+    kh, _ = recipe._lanczos_weights(recipe.CROP_W, 50)
+    kv, _ = recipe._lanczos_weights(recipe.CROP_H, 50)
     for img in (rng.integers(0, 256, (240, 490, 3), dtype=np.uint8),
                 (rng.random((240, 490, 3)) < 0.5).astype(np.uint8) * 255):  # hard edges: over- and undershoot
         scaled = img.transpose(0, 2, 1).astype(np.float64) @ (kh.T / 2 ** 22) + 0.5
-        h = cr._round(scaled)  # [240, 3, 50]
-        out = cr._round(np.einsum("py,ycj->pjc", kv / 2 ** 22, h) + 0.5).astype(np.uint8)
+        h = recipe._round(scaled)  # [240, 3, 50]
+        out = recipe._round(np.einsum("py,ycj->pjc", kv / 2 ** 22, h) + 0.5).astype(np.uint8)
         assert np.array_equal(out, np.asarray(Image.fromarray(img).resize((50, 50), Image.LANCZOS)))
 
 

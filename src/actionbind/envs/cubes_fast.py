@@ -1,6 +1,6 @@
-"""The fast Cubes renderer: a numpy replay of the matplotlib recipe of :mod:`actionbind.envs.cubes_render`
-that gives the same bytes, in under 1 ms per frame (the method is described in that module's docstring).
-This module never imports torch.
+"""The fast Cubes renderer: a numpy replay of the matplotlib recipe of :mod:`actionbind.envs.cubes_recipe`
+that gives the same bytes, in under 1 ms per frame (the method is described in the docstring of
+:mod:`actionbind.envs.cubes_render`). This module never imports torch.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from actionbind.envs.cubes_render import (CROP, CROP_H, CROP_W, CUBE_COLOURS, GRID, OUT, _GOLDEN_STATE, _PREC,
+from actionbind.envs.cubes_recipe import (CROP, CROP_H, CROP_W, CUBE_COLOURS, GRID, OUT, _GOLDEN_STATE, _PREC,
                                           _SIDES, _blend, _check_positions, _draw, _lanczos_weights, _new_scene,
                                           _round, _voxels, render_cubes_reference)
 

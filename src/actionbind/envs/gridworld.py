@@ -15,8 +15,8 @@ action) or :func:`position_action` (the paper's 14-dim vector built from the mov
 ## Observation Space
 ``Box(0, 255, (50, 50, 3), uint8)``, HWC. Shapes: numpy stencils reproducing scikit-image >= 0.18
 rasterisation (circle, triangle, square by ``i % 3``; squares and triangle bases spill one pixel into the
-next cell, painted in object order). Cubes: matplotlib 3D voxels (the reference) or a sprite compositor
-that matches it (:mod:`actionbind.envs.cubes_render`).
+next cell, painted in object order). Cubes: matplotlib 3D voxels (the reference) or a numpy replay
+that gives the same bytes (:mod:`actionbind.envs.cubes_render`).
 
 ## Starting State
 Objects are placed in index order; each draws ``row`` then ``col`` uniformly from 0..4 until its cell is
@@ -163,7 +163,7 @@ def render_state(positions: np.ndarray, render_type: str = "shapes", renderer: s
     if render_type == "shapes":
         return render_shapes(positions)
     if renderer == "reference":
-        from actionbind.envs.cubes_render import render_cubes_reference
+        from actionbind.envs.cubes_recipe import render_cubes_reference
 
         return render_cubes_reference(positions)
     from actionbind.envs.cubes_fast import render_cubes_fast
