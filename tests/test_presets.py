@@ -4,7 +4,6 @@ import pytest
 
 from actionbind import presets
 from actionbind.config import FWMConfig, ModelConfig
-from actionbind.data import outputs
 from actionbind.errors import ActionbindError
 from actionbind.models import build_model
 
@@ -38,7 +37,7 @@ def test_table1_settings_of_the_paper():
 
 
 def test_training_presets_name_data_that_a_collect_preset_writes():
-    written = {str(p) for _, c in presets.COLLECT.values() for p in outputs(c)}
+    written = {str(p) for _, c in presets.COLLECT.values() for p in presets.outputs(c)}
     for name, (_, cfg) in presets.TRAIN.items():
         assert cfg.train_data in written, name
         assert all(p in written for p in cfg.eval_data), name

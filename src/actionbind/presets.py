@@ -46,10 +46,19 @@ COLLECT: dict[str, tuple[str, CollectConfig | AtariCollectConfig]] = {
        for t in ("tower", *ZERO_SHOT_TASKS)},
 }
 
+def outputs(cfg: CollectConfig | AtariCollectConfig | PickPlaceCollectConfig) -> list[Path]:
+    """The files a collect config writes: an Atari config one per split it collects, the others one.
+
+    Kept with the configuration, not in :mod:`actionbind.data`, so that the presets depend on no data code;
+    :func:`actionbind.data.outputs` is this function."""
+    if isinstance(cfg, AtariCollectConfig):
+        sizes = {"train": cfg.train, "valid": cfg.valid, "test": cfg.test}
+        return [Path(cfg.out_dir) / f"{cfg.game}-{split}.h5" for split, n in sizes.items() if n > 0]
+    return [Path(cfg.out)]
+
+
 def collect_preset_for(path: str | Path) -> str | None:
     """The collect preset that writes ``path`` (as given, relative to the working folder), or None."""
-    from actionbind.data import outputs
-
     return next((name for name, (_, c) in COLLECT.items() if Path(path) in outputs(c)), None)
 
 

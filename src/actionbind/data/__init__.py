@@ -10,15 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-
-def outputs(cfg: Any) -> list[Path]:
-    """The files a collect config (:mod:`actionbind.config`) writes."""
-    from actionbind.config import AtariCollectConfig
-
-    if isinstance(cfg, AtariCollectConfig):
-        sizes = {"train": cfg.train, "valid": cfg.valid, "test": cfg.test}
-        return [Path(cfg.out_dir) / f"{cfg.game}-{split}.h5" for split, n in sizes.items() if n > 0]
-    return [Path(cfg.out)]
+from actionbind.presets import outputs  # what a collect config writes is configuration knowledge
 
 
 def check_output(path: str | Path) -> Path:
