@@ -55,7 +55,6 @@ STEPS = 10                    # recorded steps per episode (protocol §A2)
 FRAME_STACK = 2               # obs = [previous, current] RGB frames (protocol §A4)
 FRAME_ORDER = "prev,cur"
 CHUNK_SIZE = 16               # attempts per rng chunk; part of the dataset's identity, recorded in attrs
-SPLIT_SEEDS = {"train": 1, "valid": 2, "test": 3}
 RNG_SCHEME = "chunk j: default_rng(SeedSequence(seed, spawn_key=(j,))), chunks in index order"
 
 

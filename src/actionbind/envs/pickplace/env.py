@@ -111,14 +111,12 @@ class PickPlaceEnv(gym.Env):
         self.scene = Scene(self.config)
         self.steps = 0
         self.actions_taken = 0           # primitives over the env's lifetime (collection statistics)
-        self.fallback_count = 0          # occlusion fallbacks over the env's lifetime
         self.last_observation: Observation | None = None
 
     def _observe(self) -> tuple[dict, dict]:
         obs = observe(self.scene, self.config)
         self.last_observation = obs
         fallbacks = int(obs.fallback.sum())
-        self.fallback_count += fallbacks
         positions, held = self.scene.cube_positions(), self.scene.held_mask()
         info = {"positions": positions, "held": held, "success": goal_reached(self.task, positions, held),
                 "invalid": bool(self.scene.free_cubes_outside()), "fallbacks": fallbacks}

@@ -201,10 +201,6 @@ class Scene:
         """float64 [6, 3]: true cube centres in metres (a held cube at its in-hand position)."""
         return np.array([self.bc.getBasePositionAndOrientation(b)[0] for b in self.cubes])
 
-    def cube_orientations(self) -> np.ndarray:
-        """float64 [6, 4]: cube quaternions (x, y, z, w)."""
-        return np.array([self.bc.getBasePositionAndOrientation(b)[1] for b in self.cubes])
-
     def held_mask(self) -> np.ndarray:
         """bool [6]: True for the cube in the hand."""
         mask = np.zeros(C.NUM_CUBES, dtype=bool)
