@@ -67,6 +67,50 @@ def test_assignment_is_the_brute_force_optimum(rng):
         assert len(set(got.tolist())) == J
 
 
+def _exhaustive_assignment(r2):
+    """The search assign_slots replaced: every assignment in lexicographic order, the first best kept."""
+    r2 = np.nan_to_num(np.asarray(r2, dtype=np.float64), nan=0.0)
+    K, J = r2.shape
+    best, best_sum = None, -np.inf
+    for slots in itertools.permutations(range(K), J):
+        s = r2[list(slots), np.arange(J)].sum()
+        if s > best_sum + 1e-12:
+            best, best_sum = slots, s
+    return np.asarray(best, dtype=np.int64)
+
+
+def test_assignment_equals_the_exhaustive_search_ties_included(rng):
+    """Recorded results name the slots the exhaustive search chose, so ties must break the same way: values
+    drawn from a few levels (exact ties), NaN columns (objects that never move), and continuous values."""
+    for case in range(300):
+        K = int(rng.integers(1, 7))
+        J = int(rng.integers(0, K + 1))
+        if case % 3 == 0:
+            r2 = rng.uniform(-0.5, 1, size=(K, J))
+        else:
+            r2 = rng.choice([0.0, 0.25, 0.5, 1.0], size=(K, J))
+        if case % 3 == 2 and J:
+            r2[:, rng.integers(J)] = np.nan
+        np.testing.assert_array_equal(assign_slots(r2), _exhaustive_assignment(r2), err_msg=str(r2))
+
+
+def test_assignment_of_more_than_nine_slots(rng):
+    K = J = 14
+    perm = rng.permutation(K)                             # object j is tracked by slot perm[j]
+    r2 = rng.uniform(0, 0.3, size=(K, J))
+    r2[perm, np.arange(J)] = rng.uniform(0.9, 1, size=J)
+    np.testing.assert_array_equal(assign_slots(r2), perm)
+    r2 = r2[:, :12]                                       # 14 slots, 12 objects
+    r2[:, 3] = np.nan                                     # a static object: the lowest slot the others leave
+    got = assign_slots(r2)
+    assert np.array_equal(np.delete(got, 3), np.delete(perm[:12], 3))
+    assert got[3] == min(set(range(K)) - set(np.delete(perm[:12], 3).tolist()))
+    wide = rng.uniform(-0.5, 1, size=(12, 5))             # more slots than objects
+    got = assign_slots(wide)
+    best = max(itertools.permutations(range(12), 5), key=lambda s: wide[list(s), range(5)].sum())
+    assert wide[got, range(5)].sum() == pytest.approx(wide[list(best), range(5)].sum())
+
+
 def test_assignment_rejects_more_objects_than_slots():
     with pytest.raises(ValueError, match="one-to-one"):
         assign_slots(np.ones((2, 3)))

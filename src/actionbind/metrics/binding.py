@@ -5,8 +5,8 @@ steps, each a pure function on arrays:
 
 1. :func:`slot_object_fit`: how well each slot's embedding explains each object's ground-truth position, as
    the R^2 of a linear least-squares fit (with intercept) from the slot's D dims to the object's 2-D position.
-2. :func:`assign_slots`: a one-to-one slot -> object assignment that maximises the summed R^2 (exhaustive over
-   assignments, so exact for the few slots of these models).
+2. :func:`assign_slots`: a one-to-one slot -> object assignment that maximises the summed R^2 (exact for any number
+   of slots: scipy's ``linear_sum_assignment``).
 3. :func:`binding_accuracy`: over transitions, the fraction whose attention argmax (first index on ties, as
    the hard model's inference) is the slot assigned to the acted-on object, and the mean weight on that slot.
 
@@ -17,8 +17,6 @@ matrix: a move counts only when its slot also tracks the object (R^2 of the fit 
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 
 TRACKED_R2 = 0.5
@@ -26,8 +24,8 @@ TRACKED_R2 = 0.5
 explains at least half the variance of the object's position; trained slots sit near 1, slots that track
 nothing near 0)."""
 
-MAX_EXHAUSTIVE = 9
-"""Largest number of slots the exhaustive assignment search accepts (9! = 362880 assignments)."""
+_TIE = 1e-12
+"""Assignments whose summed R^2 differ by at most this are tied (the sums of one set of values in two orders)."""
 
 
 def slot_object_fit(z: np.ndarray, positions: np.ndarray) -> np.ndarray:
@@ -70,20 +68,33 @@ def _fit_r2(z: np.ndarray, pos: np.ndarray) -> np.ndarray:
 
 def assign_slots(r2: np.ndarray) -> np.ndarray:
     """One-to-one assignment of objects to slots maximising the summed R^2: r2 [K, J] (K >= J) -> int [J], the
-    slot of each object. NaN counts as 0; among equal sums the lexicographically first assignment wins."""
+    slot of each object. NaN counts as 0; among equal sums (to 1e-12) the lexicographically first assignment wins."""
     r2 = np.nan_to_num(np.asarray(r2, dtype=np.float64), nan=0.0)
     K, J = r2.shape
     if J > K:
         raise ValueError(f"{J} objects cannot be assigned one-to-one to {K} slots")
-    if K > MAX_EXHAUSTIVE:
-        raise ValueError(f"exhaustive assignment supports at most {MAX_EXHAUSTIVE} slots, got {K}")
-    best, best_sum = None, -np.inf
-    cols = np.arange(J)
-    for slots in itertools.permutations(range(K), J):
-        s = r2[list(slots), cols].sum()
-        if s > best_sum + 1e-12:
-            best, best_sum = slots, s
-    return np.asarray(best, dtype=np.int64)
+    # The exhaustive search this replaced kept the lexicographically first of tied optima (a static object, all
+    # NaN, fits every slot equally), and recorded results name those slots. linear_sum_assignment returns any
+    # of them, so the objects are fixed in order, each to the lowest slot that still allows an optimal sum.
+    best = _best_sum(r2)
+    slots, free, fixed = np.empty(J, dtype=np.int64), list(range(K)), 0.0
+    for j in range(J):
+        sums = [fixed + r2[k, j] + _best_sum(r2[np.ix_([f for f in free if f != k], range(j + 1, J))]) for k in free]
+        # min(): rounding could put every candidate a hair under the global optimum
+        k = free[next(i for i, v in enumerate(sums) if v >= min(best, max(sums)) - _TIE)]
+        slots[j], fixed = k, fixed + r2[k, j]
+        free.remove(k)
+    return slots
+
+
+def _best_sum(r2: np.ndarray) -> float:
+    """The largest summed r2 [K, J] (K >= J) over one-to-one assignments of its columns to rows."""
+    from scipy.optimize import linear_sum_assignment  # imported here: scipy.optimize is slow to import
+
+    if r2.shape[1] == 0:
+        return 0.0
+    rows, cols = linear_sum_assignment(r2, maximize=True)
+    return float(r2[rows, cols].sum())
 
 
 def binding_accuracy(alpha: np.ndarray, acted_object: np.ndarray, slot_of_object: np.ndarray) -> dict:
