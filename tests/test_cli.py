@@ -71,6 +71,13 @@ def test_bad_input_one_line_error(data_dir, args, code, msg):
     assert len(lines) == 1 and msg in lines[0], p.stderr
 
 
+def test_the_command_line_tunes_the_allocator_before_the_work(data_dir):
+    # the library leaves the process-wide allocator alone, so the command tunes it first, before any check
+    bad = dict(os.environ, ACTIONBIND_MALLOC="jemalloc")
+    p = run("train", "shapes-cswm", "--train-data", "missing.h5", "--device", "cpu", cwd=data_dir, ok=False, env=bad)
+    assert p.returncode == 1 and "ACTIONBIND_MALLOC must be one of" in p.stderr, p.stderr
+
+
 def test_pong_collect_train_eval(tmp_path):
     pytest.importorskip("ale_py")
     run("collect", "pong", "--train", "12", "--valid", "3", "--test", "6", "--out-dir", "data", cwd=tmp_path)

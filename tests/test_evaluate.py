@@ -55,6 +55,15 @@ def test_ranking_fields_and_saved_files(hard_run, shapes_data):
     assert (hard_run / "eval.json").exists()
 
 
+def test_a_library_evaluation_leaves_the_allocator_alone(hard_run, shapes_data, monkeypatch):
+    from actionbind import precision
+
+    monkeypatch.setattr(precision, "_allocator_tuning", None)
+    monkeypatch.setenv("ACTIONBIND_MALLOC", "jemalloc")     # tune_cpu_allocator() would raise on this
+    evaluate(hard_run, shapes_data[1], horizons=(1,), ks=(1,), correlation=False, save=False)
+    assert precision._allocator_tuning is None             # process-wide: the program's entry decides it
+
+
 def test_copy_binding_has_a_slot_fit_but_no_binding(shapes_data, tmp_path):
     cfg = TrainConfig(train_data=shapes_data[0], eval_data=shapes_data[1], epochs=1, batch_size=200,
                       precision="fp32", out_dir=str(tmp_path), model=ModelConfig(binding="copy"))

@@ -73,6 +73,21 @@ def test_allocator_mode_is_checked(monkeypatch):
         precision.tune_cpu_allocator()
 
 
+def test_allocator_tuning_for_a_device_and_its_report(monkeypatch):
+    monkeypatch.setattr(precision, "_allocator_tuning", None)
+    monkeypatch.setenv("ACTIONBIND_MALLOC", "jemalloc")     # a call that tunes would raise
+    assert precision.cpu_allocator_tuning() == "default"   # nothing has run: glibc as it was
+    assert precision.tune_cpu_allocator_for("meta") == "default"   # not the CPU: left alone
+    if not torch.cuda.is_available():
+        assert precision.tune_cpu_allocator_for("cuda") == "default"   # unusable: the work reports it
+    assert precision._allocator_tuning is None
+    with pytest.raises(ActionbindError, match="ACTIONBIND_MALLOC"):
+        precision.tune_cpu_allocator_for("cpu")
+    monkeypatch.setenv("ACTIONBIND_MALLOC", "default")
+    assert precision.tune_cpu_allocator_for(None) == "default" == precision.cpu_allocator_tuning()
+    assert precision._allocator_tuning == "default"
+
+
 def test_cpu_model_reads_cpuinfo_and_falls_back(tmp_path):
     info = tmp_path / "cpuinfo"
     info.write_text("processor\t: 0\nvendor_id\t: AuthenticAMD\nmodel name\t: AMD EPYC 7B13\nflags\t: fpu\n")

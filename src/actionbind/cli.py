@@ -83,6 +83,8 @@ def cmd_collect(args: list[str]) -> int:
 def cmd_train(args: list[str]) -> int:
     from actionbind import presets
     from actionbind.config import TrainConfig
+    from actionbind.precision import tune_cpu_allocator_for
+    from actionbind.runs import load_config
     from actionbind.train import train
 
     if args[:1] == ["--resume"]:
@@ -91,16 +93,17 @@ def cmd_train(args: list[str]) -> int:
         if len(args) > 2:
             raise UsageError(f"usage: actionbind train --resume RUN_DIR (a resumed run keeps its config.json; "
                              f"{' '.join(args[2:])!r} cannot change it)")
+        tune_cpu_allocator_for(load_config(args[1])[0].device)  # what train() reads first: the same errors
         run_dir = train(None, resume=args[1])  # type: ignore[arg-type]
     else:
         name, rest = _split_preset("train", args, presets.TRAIN)
         default = presets.get(presets.TRAIN, name, "train")
         cfg = _tyro(TrainConfig, default, rest, f"actionbind train {name}", presets.TRAIN[name][0])
+        tune_cpu_allocator_for(cfg.device)
         run_dir = train(cfg, preset=name)
     print(f"run folder: {run_dir}")
     from actionbind.evaluate import evaluate_run
     from actionbind.report.tables import format_result
-    from actionbind.runs import load_config
 
     cfg, preset = load_config(run_dir)
     result = evaluate_run(run_dir)
@@ -111,6 +114,7 @@ def cmd_train(args: list[str]) -> int:
 
 def cmd_eval(args: list[str]) -> int:
     from actionbind.evaluate import EVAL_CONFIGS, evaluate_config
+    from actionbind.precision import tune_cpu_allocator_for
     from actionbind.report.tables import format_result
     from actionbind.runs import load_config
 
@@ -134,6 +138,7 @@ def cmd_eval(args: list[str]) -> int:
     cfg = _tyro(cls, cls(run=run, save=not is_entry(run)), args, f"actionbind eval RUN ({kind} run)")
     if cfg.save and is_entry(run):
         raise UsageError(f"{run} is a model file, not a run folder: evaluate it with --no-save (and --json FILE)")
+    tune_cpu_allocator_for(cfg.device)
     result = evaluate_config(cfg)
     if cfg.json:
         from actionbind.runs import atomic_write_text
@@ -149,8 +154,10 @@ def cmd_eval(args: list[str]) -> int:
 
 def cmd_bench(args: list[str]) -> int:
     from actionbind.bench import BenchConfig, run_bench
+    from actionbind.precision import tune_cpu_allocator_for
 
     cfg = _tyro(BenchConfig, BenchConfig(), args, "actionbind bench")
+    tune_cpu_allocator_for(None)  # the benchmark records the allocator beside its timings, on any device
     run_bench(cfg)
     return 0
 
@@ -273,8 +280,10 @@ def cmd_report(args: list[str]) -> int:
 
 def cmd_demo(args: list[str]) -> int:
     from actionbind.demo import DemoConfig, run_demo
+    from actionbind.precision import tune_cpu_allocator_for
 
     cfg = _tyro(DemoConfig, DemoConfig(), args, "actionbind demo")
+    tune_cpu_allocator_for("auto")  # the device of the demo's presets and evaluations
     run_demo(cfg)
     return 0
 

@@ -107,7 +107,9 @@ def tune_cpu_allocator() -> str:
       1024) still page-fault. Measured on an AMX host: a Shapes hard-attention step 223 -> 204 ms (bf16).
     * ``default``: glibc left alone.
 
-    Process-wide and idempotent; returns what was done (for run metadata).
+    Process-wide and idempotent; returns what was done (for run metadata). Being process-wide, it belongs to a
+    program's entry, before the work allocates (the command line and a sweep's job processes call it through
+    :func:`tune_cpu_allocator_for`), not to library calls: a program that calls the library keeps its allocator.
     """
     global _allocator_tuning
     if _allocator_tuning is None:
@@ -126,3 +128,21 @@ def tune_cpu_allocator() -> str:
             except (OSError, AttributeError):   # not glibc (musl, ...): nothing to tune
                 pass
     return _allocator_tuning
+
+
+def cpu_allocator_tuning() -> str:
+    """What :func:`tune_cpu_allocator` did in this process ("default" if it has not run): for run metadata,
+    without tuning anything."""
+    return _allocator_tuning or "default"
+
+
+def tune_cpu_allocator_for(device: str | None) -> str:
+    """:func:`tune_cpu_allocator` when ``device`` resolves to the CPU (None: on any device), for a program's
+    entry; returns :func:`cpu_allocator_tuning`. An unusable device is left for the work to report."""
+    if device is not None:
+        try:
+            if resolve_device(device).type != "cpu":
+                return cpu_allocator_tuning()
+        except ActionbindError:
+            return cpu_allocator_tuning()
+    return tune_cpu_allocator()

@@ -208,12 +208,14 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
 
     from actionbind.config import train_config_from_dict
     from actionbind.evaluate import evaluate_run
+    from actionbind.precision import tune_cpu_allocator_for
     from actionbind.train import train
 
     os.chdir(spec["cwd"])
     torch.set_num_threads(spec["threads"])
     job = spec["job"]
     cfg = train_config_from_dict(job["config"])
+    tune_cpu_allocator_for(cfg.device)  # a job's process (spawned, or a Ray worker) is a program entry of its own
     run_dir = Path(cfg.out_dir) / cfg.run_name
     deadline = spec.get("deadline")
     if deadline and time.time() >= deadline:

@@ -26,7 +26,7 @@ from actionbind.metrics.binding import assign_slots, binding_accuracy, slot_obje
 from actionbind.metrics.correlation import slot_correlation
 from actionbind.metrics.ranking import duplicate_pairs, positive_ranks, ranking_metrics
 from actionbind.models.world_model import WorldModel
-from actionbind.precision import autocast, resolve_device, resolve_precision, tune_cpu_allocator
+from actionbind.precision import autocast, resolve_device, resolve_precision
 from actionbind import interrupt, runs
 from actionbind.progress import progress_bar
 
@@ -93,8 +93,6 @@ def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlatio
     t0, c0 = time.perf_counter(), runs.cpu_seconds()
     dev = resolve_device(device)
     prec = resolve_precision(precision, dev)
-    if dev.type == "cpu":
-        tune_cpu_allocator()
     if embeddings:
         from actionbind.data import check_output
 
