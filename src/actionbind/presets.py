@@ -46,6 +46,7 @@ COLLECT: dict[str, tuple[str, CollectConfig | AtariCollectConfig]] = {
        for t in ("tower", *ZERO_SHOT_TASKS)},
 }
 
+
 def outputs(cfg: CollectConfig | AtariCollectConfig | PickPlaceCollectConfig) -> list[Path]:
     """The files a collect config writes: an Atari config one per split it collects, the others one.
 
