@@ -253,3 +253,13 @@ def test_evaluate_unseen_queries(shapes_data, tmp_path):
     cubes = collect_gridworld("actionbind/CubesEval-v0", tmp_path / "c.h5", 2, 2, progress=False)["path"]
     with pytest.raises(ActionbindError, match="not splits of one environment"):
         evaluate(run, shapes_data[1], unseen_in=cubes, save=False)
+
+
+def test_a_library_training_leaves_the_allocator_alone(shapes_data, tmp_path, monkeypatch):
+    from actionbind import precision
+
+    monkeypatch.setattr(precision, "_allocator_tuning", None)
+    monkeypatch.setenv("ACTIONBIND_MALLOC", "jemalloc")      # tune_cpu_allocator() would raise on this
+    run = train_mod.train(tiny_cfg(shapes_data[0], tmp_path, epochs=1, run_name="r"), progress=False)
+    assert precision._allocator_tuning is None               # process-wide: the program's entry decides it
+    assert json.loads((run / "metadata.json").read_text())["allocator"] == "default"

@@ -35,7 +35,7 @@ from actionbind import interrupt
 from actionbind.config import FWMConfig, ModelConfig, TrainConfig
 from actionbind.models import build_model
 from actionbind.models.kernels import resolve_kernels, set_kernels
-from actionbind.precision import resolve_device, resolve_precision, tune_cpu_allocator
+from actionbind.precision import cpu_allocator_tuning, resolve_device, resolve_precision
 from actionbind.train import train_step
 
 
@@ -324,7 +324,7 @@ def run_bench(cfg: BenchConfig) -> dict:
 
     device = resolve_device(cfg.device)
     precision = resolve_precision(cfg.precision, device)
-    results: dict = {"machine": run_metadata(allocator=tune_cpu_allocator()), "device": str(device),
+    results: dict = {"machine": run_metadata(allocator=cpu_allocator_tuning()), "device": str(device),
                      "precision": precision, "kernels": resolve_kernels(cfg.kernels, device)}
     where = (f"{torch.cuda.get_device_name(device)} ({device})" if device.type == "cuda"
              else f"{torch.get_num_threads()} threads")

@@ -30,7 +30,7 @@ from actionbind.errors import ActionbindError
 from actionbind.models import build_model
 from actionbind.models.kernels import resolve_kernels, set_kernels
 from actionbind.models.loss import contrastive_loss, energy_norm
-from actionbind.precision import autocast, resolve_device, resolve_precision, tune_cpu_allocator
+from actionbind.precision import autocast, cpu_allocator_tuning, resolve_device, resolve_precision
 from actionbind import checkpoint, interrupt, runs
 from actionbind.progress import progress_bar, write as write_message
 
@@ -149,7 +149,7 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
     precision = resolve_precision(cfg.precision, device)
-    allocator = tune_cpu_allocator() if device.type == "cpu" else "default"
+    allocator = cpu_allocator_tuning()          # the program's entry tunes it (the CLI, a sweep's job)
 
     # -- data (a resumed run must see the bytes its first start trained on) -----------------------------
     meta_path = run_dir / "metadata.json"
