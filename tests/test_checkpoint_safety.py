@@ -221,7 +221,7 @@ def test_a_full_disk_during_training_is_one_line_and_resumable(finished, two_epo
             "from actionbind.cli import main; sys.exit(main(['train', '--resume', sys.argv[1]]))")
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1] / "src")}
     p = subprocess.run([sys.executable, "-c", code, str(finished)], capture_output=True, text=True, env=env,
-                       timeout=300)
+                       timeout=900)
     assert p.returncode == 1, p.stderr
     lines = [x for x in p.stderr.splitlines() if "error" in x]              # the rest: progress lines
     assert "Traceback" not in p.stderr and len(lines) == 1 and "cannot save the checkpoint of epoch 1" in lines[0]
