@@ -22,6 +22,7 @@ collection never leaves a file that looks finished.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import math
@@ -56,16 +57,92 @@ def library_versions() -> dict[str, str]:
     return out
 
 
+class _WriteSink:
+    """The file a :class:`PartialFile` is written through (h5py's ``fileobj`` driver).
+
+    HDF5 does not survive a failed write: after a full disk (ENOSPC) or a file-size limit (EFBIG) fails a flush,
+    its caches are left half torn down, closing the file fails again, and the interpreter crashes at exit
+    (SIGSEGV in ``H5_term_library``). So a failed write is never reported to HDF5: the first error is kept in
+    :attr:`error`, every later write is dropped, and the writer raises it itself, after HDF5 has closed the
+    (doomed) file cleanly.
+    """
+
+    def __init__(self, path: Path):
+        self._raw = open(path, "w+b", buffering=0)
+        self.error: OSError | None = None
+
+    def seek(self, pos: int, whence: int = 0) -> int:
+        return self._raw.seek(pos, whence)
+
+    def tell(self) -> int:
+        return self._raw.tell()
+
+    def read(self, size: int = -1) -> bytes:
+        return self._raw.read(size)
+
+    def readinto(self, buf) -> int:
+        return self._raw.readinto(buf)          # a short read (of dropped writes) is zero-filled by h5py
+
+    def write(self, buf) -> int:
+        view = memoryview(buf).cast("B")
+        if self.error is None:
+            try:
+                done = 0
+                while done < len(view):         # a raw write may be partial; h5py ignores the count
+                    done += self._raw.write(view[done:])
+            except OSError as e:
+                self.error = e
+        return len(view)
+
+    def truncate(self, size: int | None = None) -> int:
+        if self.error is None:
+            try:
+                return self._raw.truncate(size)
+            except OSError as e:
+                self.error = e
+        return size or 0
+
+    def flush(self) -> None:
+        pass                                    # unbuffered: every write has reached the OS
+
+    def close(self) -> None:
+        try:
+            self._raw.close()
+        except OSError as e:                    # a network file system may report a failed write only here
+            self.error = self.error or e
+
+
 class PartialFile:
     """An HDF5 file written as ``<path>.partial`` and renamed into place by :meth:`close`, the base of every
     dataset writer. Used as a context manager: on an exception the partial file is removed and ``path`` is
-    untouched."""
+    untouched. A write that fails (a full disk, a file-size limit) is an :class:`ActionbindError` naming the
+    file, and leaves no partial file either."""
 
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
         self.tmp = self.path.with_name(self.path.name + ".partial")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = h5py.File(self.tmp, "w")
+        self._closed = False
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._sink = _WriteSink(self.tmp)
+        except OSError as e:
+            raise ActionbindError(f"cannot write {self.path} ({e.strerror})") from None
+        try:
+            self._file = h5py.File(self._sink, "w")
+        except BaseException:
+            self._sink.close()
+            self.tmp.unlink(missing_ok=True)
+            raise
+
+    def _check(self) -> None:
+        """Raise the kept write error, if any, as a one-line error (the caller's ``with`` removes the file)."""
+        e = self._sink.error
+        if e is None:
+            return
+        hint = {errno.ENOSPC: "free space on its disk", errno.EDQUOT: "free space within your disk quota",
+                errno.EFBIG: "raise the file-size limit (ulimit -f)"}.get(e.errno, "check its disk")
+        raise ActionbindError(f"cannot write {self.path} ({e.strerror or e}): no file was written; {hint} and "
+                              "rerun")
 
     def set_attrs(self, **attrs: Any) -> None:
         """File attributes; dicts, lists and tuples are stored as JSON (read back by :func:`decode_attr`)."""
@@ -80,18 +157,37 @@ class PartialFile:
         ds = self._file[name]
         ds.resize(start + len(arr), axis=0)
         ds[start:] = arr
+        self._check()                           # stop at the first failed write, not after the whole collection
 
     def close(self, **final_attrs: Any) -> Path:
         """Finish the file (with ``final_attrs``) and move it into place."""
-        self.set_attrs(**final_attrs)
-        self._file.close()
-        os.replace(self.tmp, self.path)
+        try:
+            self.set_attrs(**final_attrs)
+            self._file.close()                  # the chunk caches and metadata reach the disk here
+            self._sink.close()
+            self._check()
+        except BaseException:
+            self.abort()
+            raise
+        self._closed = True
+        try:
+            os.replace(self.tmp, self.path)
+        except OSError as e:
+            self.tmp.unlink(missing_ok=True)
+            raise ActionbindError(f"cannot write {self.path} ({e.strerror})") from None
         return self.path
 
     def abort(self) -> None:
+        """Close and remove the partial file (again: a no-op)."""
+        if self._closed:
+            return
+        self._closed = True
         try:
             self._file.close()
+        except Exception:  # noqa: BLE001 -- the file is thrown away; the error that led here is the one to see
+            pass
         finally:
+            self._sink.close()
             self.tmp.unlink(missing_ok=True)
 
     def __enter__(self):
