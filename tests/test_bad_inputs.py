@@ -108,3 +108,144 @@ def test_a_full_disk_in_collect_is_one_line_and_no_partial(tmp_path, monkeypatch
         "actionbind collect: error: cannot write out/x.h5 (No space left on device): no file was written; free "
         "space on its disk and rerun")
     assert leftovers(tmp_path / "out") == []
+
+
+# -- a work folder: small data files, their broken variants, and a run folder of untrained weights ------------
+
+def _variant(src: Path, dst: Path, edit) -> None:
+    shutil.copy(src, dst)
+    with h5py.File(dst, "r+") as f:
+        edit(f)
+
+
+def _set_action(value):
+    def edit(f):
+        a = f["actions"][()]
+        a[0, 3] = value
+        f["actions"][...] = a
+    return edit
+
+
+def _nan_state_id(f):
+    pos = f["positions"][()].astype(np.float32)
+    pos[1, 2, 0, 0] = np.nan
+    del f["positions"]
+    f["positions"] = pos
+
+
+def _no_episodes(f):
+    for k in list(f):
+        empty = f[k][:0]
+        del f[k]
+        f[k] = empty
+    f.attrs["episodes"] = 0
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    d = tmp_path_factory.mktemp("bad")
+    ev, tr = d / "data/eval.h5", d / "data/train.h5"
+    collect_gridworld("actionbind/ShapesEval-v0", ev, 12, 2, progress=False)
+    collect_gridworld("actionbind/ShapesTrain-v0", tr, 2, 1, progress=False)
+    _variant(tr, d / "data/action25.h5", _set_action(25))
+    _variant(ev, d / "data/action-1.h5", _set_action(-1))
+    _variant(ev, d / "data/nan-ids.h5", _nan_state_id)
+    _variant(tr, d / "data/empty.h5", _no_episodes)
+    _variant(tr, d / "data/v99.h5", lambda f: f.attrs.__setitem__("format_version", 99))
+    _variant(ev, d / "data/episodes7.h5", lambda f: f.attrs.__setitem__("episodes", 7))
+    base = presets.get(presets.TRAIN, "shapes-hard", "train")
+    cfg = replace(base, train_data="data/train.h5", eval_data=("data/eval.h5",), epochs=1, batch_size=300,
+                  precision="fp32", model=replace(base.model, hidden=8))
+    run = d / "runs/r"                         # evaluations need weights, not trained ones
+    run.mkdir(parents=True)
+    runs.save_config(run, cfg, "shapes-hard")
+    runs.save_weights(build_model(cfg).state_dict(), run / "model.safetensors")
+    return d
+
+
+@pytest.fixture
+def here(work, tmp_path, monkeypatch):
+    """A copy of the work folder, the current folder for the test."""
+    w = Path(shutil.copytree(work, tmp_path / "w"))
+    monkeypatch.chdir(w)
+    return w
+
+
+def snapshot(root: Path) -> dict[str, tuple[int, int] | str]:
+    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns) if p.is_file() else "dir"
+            for p in sorted(root.rglob("*"))}
+
+
+TRAIN = ["train", "shapes-hard", "--eval-data", "", "--model.hidden", "8", "--epochs", "1", "--precision", "fp32",
+         "--kernels", "eager"]
+
+# -- locks ----------------------------------------------------------------------------------------------------
+
+def test_a_lock_on_a_read_only_disk_is_one_line(here, monkeypatch, capsys):
+    real_open = os.open
+
+    def read_only(path, flags, *args):
+        if str(path).endswith(".lock") and flags & os.O_CREAT:
+            raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
+        return real_open(path, flags, *args)
+
+    monkeypatch.setattr(os, "open", read_only)
+    before = snapshot(here)
+    assert main(["eval", "runs/r", "--negatives", "5"]) == 1
+    assert one_line(capsys.readouterr().err) == (
+        "actionbind eval: error: run folder runs/r (`actionbind eval --no-save` reads it without writing): cannot "
+        "create its lock file runs/r/.lock (Read-only file system)")
+    assert snapshot(here) == before
+
+
+def test_an_output_folder_on_a_read_only_disk_is_refused_before_the_work(here, monkeypatch, capsys):
+    real_access = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode, **kw: False if Path(p) == Path("ro") else real_access(p, mode))
+    (here / "ro").mkdir()
+    before = snapshot(here)
+    for args in (["collect", "shapes-eval", "--episodes", "2", "--out", "ro/x.h5"],
+                 ["eval", "runs/r", "--no-save", "--embeddings", "ro/e.npz"]):
+        assert main(args) == 1
+        assert one_line(capsys.readouterr().err).endswith(f"error: cannot write output {args[-1]}: its folder ro is "
+                                                          "not writable (permission denied)")
+    assert snapshot(here) == before
+
+
+def test_a_full_disk_when_the_embeddings_are_written_leaves_no_partial_file(here, monkeypatch, capsys):
+    def half_then_full(file, **arrays):
+        file.write(b"PK" * 1000)
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(np, "savez_compressed", half_then_full)
+    assert main(["eval", "runs/r", "--no-save", "--negatives", "5", "--no-correlation", "--horizons", "1",
+                 "--embeddings", "out/e.npz"]) == 1
+    err = one_line(capsys.readouterr().err)
+    assert err == "actionbind eval: error: cannot write out/e.npz (No space left on device)"
+    assert leftovers(here / "out") == []
+
+
+@pytest.mark.parametrize("content", ["123", "[1, 2]", "\"x\"", "\xff\xfe"])
+def test_a_lock_file_of_another_format_is_taken_over_as_stale(tmp_path, content):
+    lock = tmp_path / ".lock"
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    lock.write_text(content.replace("123", str(dead.pid)), encoding="latin-1")   # a bare pid, JSON of no owner
+    with runs.Lock(lock, "run folder x"):
+        assert json.loads(lock.read_text())["pid"] == os.getpid()
+    assert not lock.exists()
+
+
+def test_a_lock_file_holding_a_live_pid_blocks(here, capsys):
+    owner = subprocess.Popen(["sleep", "60"])
+    try:
+        (here / "runs/r/.lock").write_text(str(owner.pid))
+        before = snapshot(here)
+        assert main(["eval", "runs/r"]) == 1
+        assert one_line(capsys.readouterr().err) == (
+            f"actionbind eval: error: run folder runs/r (`actionbind eval --no-save` reads it without writing) is in "
+            f"use by process {owner.pid} on {socket.gethostname()} (since an unknown time; the lock file holds only "
+            "its pid); wait for it or stop it")
+        assert snapshot(here) == before
+    finally:
+        owner.kill()
+        owner.wait()

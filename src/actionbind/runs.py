@@ -45,17 +45,22 @@ os.umask(_UMASK)
 
 def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> None:
     """Write ``path`` through ``write(tmp)`` on a temporary file beside it, then rename: a reader sees the old
-    file or the new one, never a torn one. The file gets the usual permissions (0666 less the umask)."""
+    file or the new one, never a torn one. The file gets the usual permissions (0666 less the umask). An
+    ``OSError`` (a read-only folder, a full disk) is an :class:`ActionbindError` naming ``path``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
+    tmp = ""
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+        os.close(fd)
         write(tmp)
         os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+    except BaseException as e:
+        if tmp:
+            Path(tmp).unlink(missing_ok=True)
+        if isinstance(e, OSError):             # a read-only folder, a full disk: name the file meant, not tmp's
+            raise ActionbindError(f"cannot write {path} ({e.strerror or e})") from None
         raise
 
 
@@ -238,10 +243,16 @@ class Lock:
         self.held = False
 
     def _owner(self) -> dict[str, Any] | None:
+        """The owner the lock file names, or None for a file that names none (torn, empty, foreign)."""
         try:
-            return json.loads(self.path.read_text())
-        except (OSError, json.JSONDecodeError):
+            owner = json.loads(self.path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
             return None
+        if isinstance(owner, int) and not isinstance(owner, bool) and owner > 0:
+            # a bare pid, as a pid file or a hand-written lock holds: this host's process, start unknown
+            return {"pid": owner, "host": socket.gethostname(), "started": "an unknown time; the lock file holds "
+                                                                            "only its pid"}
+        return owner if isinstance(owner, dict) else None
 
     @staticmethod
     def _alive(owner: dict[str, Any]) -> bool:
@@ -256,8 +267,12 @@ class Lock:
         return True
 
     def acquire(self) -> "Lock":
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         me = {"pid": os.getpid(), "host": socket.gethostname(), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ActionbindError(f"{self.what}: cannot create the folder of its lock file {self.path} "
+                                  f"({e.strerror})") from None
         for _ in range(2):
             try:
                 fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
@@ -268,10 +283,20 @@ class Lock:
                 if owner is not None and self._alive(owner):
                     raise ActionbindError(f"{self.what} is in use by process {owner.get('pid')} on {owner.get('host')} "
                                           f"(since {owner.get('started')}); wait for it or stop it")
-                self.path.unlink(missing_ok=True)  # stale: its process is gone
+                try:
+                    self.path.unlink(missing_ok=True)  # stale: its process is gone
+                except OSError as e:
+                    raise ActionbindError(f"{self.what}: cannot remove its stale lock file {self.path} "
+                                          f"({e.strerror})") from None
                 continue
-            with os.fdopen(fd, "w") as f:
-                f.write(json.dumps(me))
+            except OSError as e:                   # a read-only disk or folder, a full disk
+                raise ActionbindError(f"{self.what}: cannot create its lock file {self.path} ({e.strerror})") from None
+            try:
+                with os.fdopen(fd, "w") as f:
+                    f.write(json.dumps(me))
+            except OSError as e:                   # an empty lock would look stale to the next process
+                self.path.unlink(missing_ok=True)
+                raise ActionbindError(f"{self.what}: cannot write its lock file {self.path} ({e.strerror})") from None
             self.held = True
             return self
         raise ActionbindError(f"could not take the lock {self.path}")

@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,8 @@ def outputs(cfg: Any) -> list[Path]:
 
 
 def check_output(path: str | Path) -> Path:
-    """A file about to be written: not a folder, its folder creatable; raises a one-line error otherwise."""
+    """A file about to be written: not a folder, its folder creatable and writable; raises a one-line error
+    otherwise."""
     from actionbind.errors import ActionbindError
 
     path = Path(path)
@@ -32,6 +34,10 @@ def check_output(path: str | Path) -> Path:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise ActionbindError(f"cannot create the folder of output {path} ({e.strerror})") from None
+    if not os.access(path.parent, os.W_OK):   # refused before the work, not when its result is written
+        readonly = hasattr(os, "statvfs") and bool(os.statvfs(path.parent).f_flag & os.ST_RDONLY)
+        raise ActionbindError(f"cannot write output {path}: its folder {path.parent} is "
+                              f"{'on a read-only file system' if readonly else 'not writable (permission denied)'}")
     return path
 
 
