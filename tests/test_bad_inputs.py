@@ -249,3 +249,41 @@ def test_a_lock_file_holding_a_live_pid_blocks(here, capsys):
     finally:
         owner.kill()
         owner.wait()
+
+
+# -- weights ---------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("damage,message", [
+    ("truncate", "runs/r/model.safetensors: not a readable safetensors file (Error while deserializing header: "
+                 "incomplete metadata, file not fully covered)"),
+    ("empty", "runs/r/model.safetensors: not a readable safetensors file (Error while deserializing header: header "
+              "too small)"),
+    ("remove", "runs/r/model.safetensors not found: the run has not finished an epoch yet"),
+    ("folder", "runs/r/model.safetensors is a folder, not a weights file"),
+])
+def test_damaged_weights_are_one_line_naming_the_file(here, capsys, damage, message):
+    path = here / "runs/r/model.safetensors"
+    data = path.read_bytes()
+    path.unlink()
+    if damage == "truncate":
+        path.write_bytes(data[: len(data) // 2])
+    elif damage == "empty":
+        path.write_bytes(b"")
+    elif damage == "folder":
+        path.mkdir()
+    assert main(["eval", "runs/r", "--no-save"]) == 1
+    assert one_line(capsys.readouterr().err) == f"actionbind eval: error: {message}"
+    with pytest.raises(ActionbindError, match="model.safetensors"):           # the zoo's export reads it too
+        zoo.export(here / "runs/r", here / "zoo/r/seed0.safetensors", row="r", seed=0, preset="shapes-hard")
+    assert not (here / "zoo").exists()
+
+
+def test_an_os_error_without_a_file_name_is_shown_as_its_message(monkeypatch, capsys):
+    # safetensors raises FileNotFoundError("No such file or directory: PATH"), whose strerror and filename are None
+    def missing(args):
+        raise FileNotFoundError("No such file or directory: zoo/x/seed0.safetensors")
+
+    monkeypatch.setitem(cli.VERBS, "presets", missing)
+    assert main(["presets"]) == 1
+    assert one_line(capsys.readouterr().err) == ("actionbind presets: error: No such file or directory: "
+                                                 "zoo/x/seed0.safetensors")

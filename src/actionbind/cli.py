@@ -331,7 +331,8 @@ def _run(verb: str, rest: list[str], debug: bool) -> int:
     except (ActionbindError, *USER_ERRORS) as e:
         if debug:
             raise
-        msg = str(e) if isinstance(e, ActionbindError) else f"{e.strerror}: {e.filename}"
+        # an OSError raised with a message only (safetensors' FileNotFoundError) has neither strerror nor filename
+        msg = str(e) if isinstance(e, ActionbindError) or e.strerror is None else f"{e.strerror}: {e.filename}"
         print(f"actionbind {verb}: error: {msg}", file=sys.stderr)
         return 2 if isinstance(e, UsageError) else 1
     except KeyboardInterrupt as e:

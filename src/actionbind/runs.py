@@ -208,17 +208,30 @@ def append_jsonl(path: Path, record: dict[str, Any]) -> None:
         f.flush()
 
 
+def read_weights(path: str | os.PathLike) -> dict[str, torch.Tensor]:
+    """The tensors of a safetensors file; a missing, truncated or foreign file is a one-line error naming it
+    (safetensors raises its own error types, some without a message or a file name)."""
+    if Path(path).is_dir():
+        raise ActionbindError(f"{path} is a folder, not a weights file")
+    try:
+        return load_file(str(path))
+    except Exception as e:  # noqa: BLE001 -- SafetensorError, OSError, FileNotFoundError without a filename
+        first = str(e).strip().splitlines()[0][:160] if str(e).strip() else type(e).__name__
+        raise ActionbindError(f"{path}: not a readable safetensors file ({first})") from None
+
+
 def load_model(run_dir: str | os.PathLike, weights: str = "model.safetensors", device: str = "cpu"):
     """The world model of a run folder with its selected weights (or of a self-contained weights file, whose
     float16 parameters load into float32), in eval mode."""
     cfg, _ = load_config(run_dir)
     path = Path(run_dir) if is_entry(run_dir) else Path(run_dir) / weights
     if not path.exists():
-        raise ActionbindError(f"{path} not found: the run has not finished an epoch yet")
+        why = "the run has not finished an epoch yet" if weights == "model.safetensors" else f"--weights {weights}"
+        raise ActionbindError(f"{path} not found: {why}")
     from actionbind.models import build_model
 
     model = build_model(cfg)
-    state = load_file(str(path))
+    state = read_weights(path)
     try:
         missing, unexpected = model.load_state_dict(state, strict=False)
     except RuntimeError as e:  # shape mismatch

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 
 from actionbind import runs
 from actionbind.config import to_dict
@@ -67,7 +67,7 @@ def export(run_dir: str | os.PathLike, path: str | os.PathLike, *, row: str, see
     if not src.exists():
         raise ActionbindError(f"{src} not found: nothing to put in the zoo")
     buffers = {name for name, _ in build_model(cfg).named_buffers()}
-    state = shipped_state(load_file(str(src)), buffers)
+    state = shipped_state(runs.read_weights(src), buffers)
     meta = {"format": runs.ENTRY_FORMAT, "format_version": str(runs.ENTRY_FORMAT_VERSION), "row": row, "preset": preset,
             "seed": str(seed), "config": json.dumps(to_dict(cfg)), "source_sha256": sha256(src)}
     path = Path(path)
