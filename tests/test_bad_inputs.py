@@ -179,6 +179,30 @@ def snapshot(root: Path) -> dict[str, tuple[int, int] | str]:
 TRAIN = ["train", "shapes-hard", "--eval-data", "", "--model.hidden", "8", "--epochs", "1", "--precision", "fp32",
          "--kernels", "eager"]
 
+CASES = [
+    (TRAIN + ["--train-data", "data/action25.h5"], "train data data/action25.h5: dataset actions holds 25 at "
+     "episode 0, step 3 (1 of 200 actions); expected 0..19 (num_actions 20)"),
+    (["eval", "runs/r", "--no-save", "--data", "data/action-1.h5"], "eval data data/action-1.h5: dataset actions "
+     "holds -1 at episode 0, step 3 (1 of 120 actions); expected 0..19 (num_actions 20)"),
+    (["eval", "runs/r", "--no-save", "--data", "data/nan-ids.h5"], "data/nan-ids.h5: dataset positions (the state "
+     "ids) holds NaN or inf at episode 1, step 2 (1 of 132 states); expected finite values"),
+    (TRAIN + ["--train-data", "data/empty.h5"], "data/empty.h5 holds no episodes (frames (0, 101, 50, 50, 3)): "
+     "collect it with --episodes 1 or more"),
+    (TRAIN + ["--train-data", "data/v99.h5"], "data/v99.h5: attribute format_version is 99, but this actionbind "
+     "reads actionbind-episodes files of format_version 1 only"),
+    (["eval", "runs/r", "--no-save", "--data", "data/episodes7.h5"], "data/episodes7.h5: attribute episodes is 7 "
+     "but its arrays hold 12 episodes (frames (12, 11, 50, 50, 3)); collect the file again"),
+]
+
+
+@pytest.mark.parametrize("args,message", CASES, ids=[" ".join(c[0])[-40:] for c in CASES])
+def test_a_bad_file_or_option_is_one_line_and_changes_nothing(here, capsys, args, message):
+    before = snapshot(here)
+    assert main(args) == 1
+    assert one_line(capsys.readouterr().err) == f"actionbind {args[0]}: error: {message}"
+    assert snapshot(here) == before            # no run folder, no lock, no results
+
+
 # -- locks ----------------------------------------------------------------------------------------------------
 
 def test_a_lock_on_a_read_only_disk_is_one_line(here, monkeypatch, capsys):

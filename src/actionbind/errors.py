@@ -13,6 +13,11 @@ class UsageError(ActionbindError):
     """The command line itself is wrong (a missing argument, an unknown verb): exit status 2, as argparse."""
 
 
+class ActionbindWarning(UserWarning):
+    """Input that works but is probably a mistake (training on an evaluation split): the CLI prints it as one
+    ``actionbind VERB: warning: ...`` line and goes on."""
+
+
 def suggest(name: str, known) -> str:
     """``"; did you mean 'x'?"`` for the closest of ``known`` to a mistyped ``name``, or ``""``."""
     import difflib

@@ -1,9 +1,10 @@
 """Checks of a data file against a training config, from the file's metadata alone, before any work starts.
 
-:func:`check_data` opens a file (no frames are read) and raises a one-line error naming the file, the
-mismatch and the fix when it cannot serve the config: wrong format for the model kind, another environment
-than the preset's, images or crops of another size or channel count, another action space, episodes shorter
-than the evaluation's horizon, or no state ids where the dedup needs them.
+:func:`check_data` opens a file (no frames are read, only its raw actions) and raises a one-line error naming the
+file, the mismatch and the fix when it cannot serve the config: wrong format for the model kind, another
+environment than the preset's, images or crops of another size or channel count, another action space or actions
+outside it, episodes shorter than the evaluation's horizon, or no state ids where the dedup needs them. Training
+data that is an evaluation split gets a warning (:func:`warn_held_out_split`).
 """
 
 from __future__ import annotations
@@ -38,9 +39,49 @@ def describe(path: str | Path, kind: str) -> dict[str, Any]:
                 "shapes": {k: tuple(f[k].shape) for k in f.keys()}}
 
 
+HELD_OUT = {"split": ("valid", "test", "eval"), "kind": ("demos",)}
+"""File attributes that mark a split kept for evaluation: Atari ``split``, pick-and-place ``kind`` (the grid
+worlds' eval splits come from their own env ids, ``...Eval-v0``)."""
+
+
+def warn_held_out_split(path: str | Path, attrs: dict[str, Any]) -> None:
+    """Warn (:class:`~actionbind.errors.ActionbindWarning`) when training data is a split the collectors write
+    for evaluation: training goes on, but a model trained on its eval episodes scores them as seen."""
+    import warnings
+
+    from actionbind.errors import ActionbindWarning
+
+    marks = [(k, attrs[k]) for k, held in HELD_OUT.items() if attrs.get(k) in held]
+    if "Eval-v" in str(attrs.get("env_id", "")):
+        marks.append(("env_id", attrs["env_id"]))
+    if marks:
+        k, v = marks[0]
+        warnings.warn(f"train data {path} is an evaluation split (attribute {k} = {v!r}); training goes on, but "
+                      "evaluating the model on these episodes will score episodes it has seen",
+                      ActionbindWarning, stacklevel=4)
+
+
+def _check_actions(path: str | Path, what: str, n_actions: int) -> None:
+    """Every raw action of the file lies in 0..n_actions-1 (read here, before any folder is created)."""
+    from actionbind.data.datasets import check_action_range
+    from actionbind.data.hdf5 import open_dataset
+
+    with open_dataset(path) as f:
+        actions = f["actions"][()]
+    check_action_range(what, actions, n_actions)
+
+
 def check_data(cfg: Any, path: str | Path, role: str = "train", horizon: int = 10) -> dict[str, Any]:
-    """Raise a one-line :class:`ActionbindError` when ``path`` cannot serve as ``role`` data ("train" or
-    "eval") of the TrainConfig ``cfg``; returns the file's description."""
+    """Raise a one-line :class:`ActionbindError` when ``path`` cannot serve as ``role`` data ("train", "eval", or
+    another name for the messages) of the TrainConfig ``cfg``; returns the file's description. Training data
+    that passes but is an evaluation split gets a warning."""
+    info = _check_data(cfg, path, role, horizon)
+    if role == "train":                        # after the errors: a file that cannot serve needs no warning
+        warn_held_out_split(path, info["attrs"])
+    return info
+
+
+def _check_data(cfg: Any, path: str | Path, role: str, horizon: int) -> dict[str, Any]:
     m = cfg.model
     what = f"{role} data {path}"
     if not Path(path).exists():
@@ -77,6 +118,7 @@ def check_data(cfg: Any, path: str | Path, role: str = "train", horizon: int = 1
                                   "store (use --action-encoding onehot)")
     elif n_actions != m.action_dim:
         raise ActionbindError(f"{what}: {n_actions} discrete actions but --model.action-dim is {m.action_dim}")
+    _check_actions(path, what, n_actions)
     if role == "eval":
         if steps < horizon:
             raise ActionbindError(f"{what}: episodes have {steps} steps, the evaluation rolls out {horizon}")

@@ -33,18 +33,27 @@ def num_actions(ep: Episodes) -> int:
     return 6 if "ram" in ep.extras else 4 * NUM_OBJECTS
 
 
+def check_action_range(source, actions: np.ndarray, n: int) -> None:
+    """Raise a one-line error when a raw action [E, T] lies outside ``0..n-1`` (an encoding would index past its
+    table, or, below 0, silently wrap to the last object)."""
+    bad = (actions < 0) | (actions >= n)
+    if bad.any():
+        e, t = np.argwhere(bad)[0]
+        raise ActionbindError(f"{source}: dataset actions holds {int(actions[e, t])} at episode {e}, step {t} "
+                              f"({int(bad.sum())} of {bad.size} actions); expected 0..{n - 1} (num_actions {n})")
+
+
 def encode_actions(ep: Episodes, encoding: str) -> np.ndarray:
     """float32 [E, T, A]: ``position`` (the 14-dim grid-world vector) or ``onehot``."""
+    if encoding in ("position", "onehot"):
+        check_action_range(ep.path, ep.actions, num_actions(ep))
     if encoding == "position":
         if "positions" not in ep.extras:
             raise ActionbindError(f"{ep.path}: action_encoding 'position' needs object positions, "
                                   "which this dataset does not store (use onehot)")
         return position_action(ep.actions, ep.extras["positions"][:, :-1])
     if encoding == "onehot":
-        n = num_actions(ep)
-        if ep.actions.min() < 0 or ep.actions.max() >= n:
-            raise ActionbindError(f"{ep.path}: actions outside 0..{n - 1}")
-        return np.eye(n, dtype=np.float32)[ep.actions]
+        return np.eye(num_actions(ep), dtype=np.float32)[ep.actions]
     raise ActionbindError(f"unknown action encoding {encoding!r}; expected position or onehot")
 
 

@@ -334,9 +334,10 @@ def content_digest(path: str | os.PathLike, chunk_bytes: int = 64 << 20) -> str:
 
 
 def open_dataset(path: str | os.PathLike, fmt: str = FORMAT, required: tuple[str, ...] | None = None,
-                 what: str = "an actionbind dataset") -> h5py.File:
-    """Open a dataset file read-only after checking that it exists, is HDF5, has format ``fmt`` and holds
-    the ``required`` datasets; every failure is an :class:`ActionbindError` naming the file."""
+                 what: str = "an actionbind dataset", version: int = FORMAT_VERSION) -> h5py.File:
+    """Open a dataset file read-only after checking that it exists, is HDF5, has format ``fmt`` at ``version``
+    and holds the ``required`` datasets (an episodes file: at least one episode, the same number in every array
+    and in its ``episodes`` attribute); every failure is an :class:`ActionbindError` naming the file."""
     p = Path(path)
     if not p.exists():
         partial, parts = p.with_name(p.name + ".partial"), p.with_name(p.name + ".parts")
@@ -347,14 +348,51 @@ def open_dataset(path: str | os.PathLike, fmt: str = FORMAT, required: tuple[str
         f = h5py.File(p, "r")
     except OSError as e:
         raise ActionbindError(f"{p} is not a readable HDF5 file ({e.__class__.__name__}: {e})") from None
-    if decode_attr(f.attrs.get("format")) != fmt:
+    try:
+        if decode_attr(f.attrs.get("format")) != fmt:
+            raise ActionbindError(f"{p} is not {what} (attribute format != {fmt!r})")
+        found = decode_attr(f.attrs.get("format_version", version))
+        if found != version:     # a later layout may mean other things by the same names: never guess
+            raise ActionbindError(f"{p}: attribute format_version is {found!r}, but this actionbind reads {fmt} "
+                                  f"files of format_version {version} only")
+        missing = [k for k in (REQUIRED if required is None else required) if k not in f]
+        if missing:
+            raise ActionbindError(f"{p} is missing dataset(s) {missing}")
+        if fmt == FORMAT:
+            _check_episode_counts(p, f)
+    except BaseException:
         f.close()
-        raise ActionbindError(f"{p} is not {what} (attribute format != {fmt!r})")
-    missing = [k for k in (REQUIRED if required is None else required) if k not in f]
-    if missing:
-        f.close()
-        raise ActionbindError(f"{p} is missing dataset(s) {missing}")
+        raise
     return f
+
+
+def _check_episode_counts(p: Path, f: h5py.File) -> None:
+    """Every array of an episodes file leads with the same episode count, the ``episodes`` attribute's (a file
+    edited or merged by hand can disagree, and the loaders would then pair frames with another episode's
+    actions), and that count is not 0 (nothing to train on or rank)."""
+    n = f["frames"].shape[0]
+    other = {k: f[k].shape[0] for k in f if isinstance(f[k], h5py.Dataset) and f[k].ndim and f[k].shape[0] != n}
+    if other:
+        name, m = next(iter(other.items()))
+        raise ActionbindError(f"{p}: dataset {name} holds {m} episodes but frames holds {n}; collect the file again")
+    if "episodes" in f.attrs and decode_attr(f.attrs["episodes"]) != n:
+        raise ActionbindError(f"{p}: attribute episodes is {decode_attr(f.attrs['episodes'])!r} but its arrays hold "
+                              f"{n} episodes (frames {tuple(f['frames'].shape)}); collect the file again")
+    if n == 0:
+        raise ActionbindError(f"{p} holds no episodes (frames {tuple(f['frames'].shape)}): collect it with "
+                              "--episodes 1 or more")
+
+
+def check_state_ids(path: str | os.PathLike, key: str, ids: np.ndarray) -> None:
+    """State ids [E, T+1, ...] must be finite: the ranking's dedup compares them for equality, and a NaN
+    equals nothing, so its duplicates would silently count as negatives."""
+    if ids.dtype.kind not in "fc":
+        return
+    bad = ~np.isfinite(ids).reshape(ids.shape[0], ids.shape[1], -1).all(-1)            # [E, T+1]
+    if bad.any():
+        e, t = np.argwhere(bad)[0]
+        raise ActionbindError(f"{path}: dataset {key} (the state ids) holds NaN or inf at episode {e}, step {t} "
+                              f"({int(bad.sum())} of {bad.size} states); expected finite values")
 
 
 def load_episodes(path: str | os.PathLike, max_episodes: int | None = None) -> Episodes:
@@ -373,4 +411,7 @@ def load_episodes(path: str | os.PathLike, max_episodes: int | None = None) -> E
     T = actions.shape[1]
     if frames.shape[1] != T + int(attrs.get("frame_stack", 1)):
         raise ActionbindError(f"{path}: frames hold {frames.shape[1]} per episode, expected steps+frame_stack")
+    key = attrs.get("state_id", "")
+    if key in extras:
+        check_state_ids(path, key, extras[key])
     return Episodes(Path(path), frames, actions, extras, attrs)

@@ -112,7 +112,7 @@ def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlatio
     if unseen_in:
         from actionbind.data.overlap import seen_queries
 
-        check_data(cfg, unseen_in, "train")
+        check_data(cfg, unseen_in, "--unseen-in")       # a split to compare with, of any kind
         seen = seen_queries(load_episodes(unseen_in), ep, horizons)                # {h: bool [E]}
     ids_all = paths.state_ids
     objects = tracked_objects(ep)

@@ -101,7 +101,7 @@ class PickPlaceWriter(PartialFile):
 
 def open_pickplace(path: str | os.PathLike) -> h5py.File:
     """Open a pick-and-place dataset read-only after checking that it is one."""
-    return open_dataset(path, FORMAT, tuple(ALL_FIELDS), "a pick-and-place dataset")
+    return open_dataset(path, FORMAT, tuple(ALL_FIELDS), "a pick-and-place dataset", FORMAT_VERSION)
 
 
 @dataclass
