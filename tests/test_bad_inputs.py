@@ -192,6 +192,12 @@ CASES = [
      "reads actionbind-episodes files of format_version 1 only"),
     (["eval", "runs/r", "--no-save", "--data", "data/episodes7.h5"], "data/episodes7.h5: attribute episodes is 7 "
      "but its arrays hold 12 episodes (frames (12, 11, 50, 50, 3)); collect the file again"),
+    (TRAIN + ["--train-data", "data/train.h5", "--run-name", "x" * 300], "--run-name must be at most 255 bytes "
+     "long (the longest file name of most file systems), got 300"),
+    (["eval", "runs/r", "--negatives", "100000"], "--negatives 100000: data/eval.h5 holds 12 episodes, so a target "
+     "has at most 11 negatives (0: all of them)"),
+    (["eval", "runs/r", "--negatives", "12"], "--negatives 12: data/eval.h5 holds 12 episodes, so a target has at "
+     "most 11 negatives (0: all of them)"),
 ]
 
 

@@ -14,6 +14,9 @@ from typing import Any, Literal
 from actionbind.errors import ActionbindError
 from actionbind.validation import _flag, choice, device_name, file_name, non_negative, positive
 
+NAME_MAX = 255
+"""The longest file or folder name, in bytes, that Linux, macOS and Windows file systems accept (NAME_MAX)."""
+
 Binding = Literal["copy", "indexed", "soft", "hard"]
 EncoderKind = Literal["small", "medium", "large"]
 Precision = Literal["auto", "fp32", "bf16", "fp16"]
@@ -212,6 +215,9 @@ class TrainConfig:
         file_name(self, "out_dir", "folder")
         if "/" in self.run_name or self.run_name in (".", ".."):
             raise ActionbindError(f"--run-name must be a folder name (no '/'), got {self.run_name!r}")
+        if len(self.run_name.encode()) > NAME_MAX:
+            raise ActionbindError(f"--run-name must be at most {NAME_MAX} bytes long (the longest file name of "
+                                  f"most file systems), got {len(self.run_name.encode())}")
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:

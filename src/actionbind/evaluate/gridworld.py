@@ -106,6 +106,9 @@ def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlatio
     check_fits(cfg.model, paths.channels, paths.action_dim, ep.frames.shape[-2], cfg.action_encoding, str(data))
     if max(horizons) > paths.steps:
         raise ActionbindError(f"{data}: episodes have {paths.steps} steps, horizon {max(horizons)} requested")
+    if negatives >= paths.num_episodes:        # negatives are other episodes' targets, drawn without replacement
+        raise ActionbindError(f"--negatives {negatives}: {data} holds {paths.num_episodes} episodes, so a target has "
+                              f"at most {paths.num_episodes - 1} negatives (0: all of them)")
     if dedup != "none" and paths.state_ids is None:
         raise ActionbindError(f"{data}: dedup={dedup!r} needs state ids, which this dataset does not store")
     seen = None
