@@ -186,6 +186,8 @@ CASES = [
      "holds -1 at episode 0, step 3 (1 of 120 actions); expected 0..19 (num_actions 20)"),
     (["eval", "runs/r", "--no-save", "--data", "data/nan-ids.h5"], "data/nan-ids.h5: dataset positions (the state "
      "ids) holds NaN or inf at episode 1, step 2 (1 of 132 states); expected finite values"),
+    (["ceiling", "data/nan-ids.h5", "--keep", "0"], "data/nan-ids.h5: dataset positions (the state ids) holds NaN "
+     "or inf at episode 1, step 2 (1 of 132 states); expected finite values"),
     (TRAIN + ["--train-data", "data/empty.h5"], "data/empty.h5 holds no episodes (frames (0, 101, 50, 50, 3)): "
      "collect it with --episodes 1 or more"),
     (TRAIN + ["--train-data", "data/v99.h5"], "data/v99.h5: attribute format_version is 99, but this actionbind "
@@ -207,6 +209,26 @@ def test_a_bad_file_or_option_is_one_line_and_changes_nothing(here, capsys, args
     assert main(args) == 1
     assert one_line(capsys.readouterr().err) == f"actionbind {args[0]}: error: {message}"
     assert snapshot(here) == before            # no run folder, no lock, no results
+
+
+def test_an_evaluation_split_as_train_data_is_a_warning_and_training_goes_on(here, capsys):
+    args = TRAIN + ["--train-data", "data/eval.h5", "--max-train-episodes", "1", "--run-name", "r2", "--fit-check", "0"]
+    assert main(args) == 0
+    assert one_line(capsys.readouterr().err) == (
+        "actionbind train: warning: train data data/eval.h5 is an evaluation split (attribute env_id = "
+        "'actionbind/ShapesEval-v0'); training goes on, but evaluating the model on these episodes will score "
+        "episodes it has seen")
+    assert (here / "runs/r2/model.safetensors").exists()
+
+
+@pytest.mark.parametrize("attrs,mark", [({"split": "test", "env_id": "ALE/Pong-v5"}, "split = 'test'"),
+                                        ({"kind": "demos", "env_id": "actionbind/PickPlace-v0"}, "kind = 'demos'")])
+def test_the_other_evaluation_splits_are_recognised(attrs, mark):
+    with pytest.warns(ActionbindWarning, match=f"is an evaluation split \\(attribute {mark}\\)"):
+        warn_held_out_split("d.h5", attrs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        warn_held_out_split("d.h5", {**attrs, "split": "train", "kind": "train"})
 
 
 # -- locks ----------------------------------------------------------------------------------------------------
@@ -317,3 +339,16 @@ def test_an_os_error_without_a_file_name_is_shown_as_its_message(monkeypatch, ca
     assert main(["presets"]) == 1
     assert one_line(capsys.readouterr().err) == ("actionbind presets: error: No such file or directory: "
                                                  "zoo/x/seed0.safetensors")
+
+
+# -- the command line -------------------------------------------------------------------------------------------
+
+def test_a_closed_pipe_is_a_quiet_exit(tmp_path):
+    read, write = os.pipe()
+    os.close(read)                             # `actionbind --help | head -1`, once head has gone
+    try:
+        r = subprocess.run([sys.executable, "-m", "actionbind", "--help"], stdout=write, stderr=subprocess.PIPE,
+                           text=True, timeout=60)
+    finally:
+        os.close(write)
+    assert r.returncode == 1 and r.stderr == ""

@@ -27,10 +27,11 @@ import json
 import os
 import signal
 import sys
+import warnings
 from pathlib import Path
 from typing import Literal
 
-from actionbind.errors import ActionbindError, UsageError, suggest
+from actionbind.errors import ActionbindError, ActionbindWarning, UsageError, suggest
 
 
 def _tyro(cls, default, args, prog, description=""):
@@ -204,7 +205,7 @@ def cmd_ceiling(args: list[str]) -> int:
 
     import numpy as np
 
-    from actionbind.data.hdf5 import decode_attr, open_dataset
+    from actionbind.data.hdf5 import check_state_ids, decode_attr, open_dataset
     from actionbind.metrics.ceiling import partial_state_ceiling
 
     @dataclass(frozen=True)
@@ -233,6 +234,7 @@ def cmd_ceiling(args: list[str]) -> int:
             if not key or key not in f:
                 raise ActionbindError(f"{path} stores no state ids (attribute state_id names none)")
             ids = f[key][:]                                                        # [E, T+1, ...]
+        check_state_ids(path, key, ids)
         width = int(np.prod(ids.shape[2:], dtype=np.int64))
         if max(cfg.keep) >= width or min(cfg.keep) < 0:
             raise ActionbindError(f"--keep {list(cfg.keep)}: {path} holds {width} state-id entries per step "
@@ -296,6 +298,21 @@ VERBS = {"presets": cmd_presets, "collect": cmd_collect, "train": cmd_train, "ev
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        code = _main(argv)
+        sys.stdout.flush()               # a closed pipe shows here, not in the interpreter's flush at exit
+        return code
+    except BrokenPipeError:
+        # the reader of our output left (`actionbind --help | head -1`): as Python's docs advise ("Note on
+        # SIGPIPE"), point stdout at devnull so that the flush at exit does not fail a second time, and exit 1
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError, AttributeError):   # stdout replaced by an object without a descriptor
+            pass
+        return 1
+
+
+def _main(argv: list[str] | None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(__doc__)
@@ -314,9 +331,22 @@ def main(argv: list[str] | None = None) -> int:
 
     restore = interrupt.install()        # Ctrl-C and `kill` stop the work at its next check point
     try:
-        return _run(verb, rest, debug)
+        with warnings.catch_warnings():  # restores the caller's warning display (main() may run inside tests)
+            warnings.showwarning = _one_line_warnings(verb, warnings.showwarning)
+            return _run(verb, rest, debug)
     finally:                             # main() may run inside another program (tests)
         restore()
+
+
+def _one_line_warnings(verb: str, show):
+    """A ``warnings.showwarning`` that prints an :class:`ActionbindWarning` as one ``actionbind VERB: warning:``
+    line (the input's problem, not a place in our code) and leaves other warnings to ``show``."""
+    def showwarning(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, ActionbindWarning):
+            print(f"actionbind {verb}: warning: {message}", file=file or sys.stderr)
+        else:
+            show(message, category, filename, lineno, file, line)
+    return showwarning
 
 
 def _run(verb: str, rest: list[str], debug: bool) -> int:
