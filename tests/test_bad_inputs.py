@@ -352,3 +352,12 @@ def test_a_closed_pipe_is_a_quiet_exit(tmp_path):
     finally:
         os.close(write)
     assert r.returncode == 1 and r.stderr == ""
+
+
+def test_a_dry_run_names_the_missing_data_of_a_job(here, capsys):
+    assert main(["sweep", "shapes-hard", "--seeds", "0", "--dry-run", "--out", "sw", "--eval-data",
+                 "data/nowhere.h5"]) == 0
+    out = capsys.readouterr().out
+    assert ("new (data missing: data/shapes-train.h5, data/nowhere.h5; run `actionbind collect shapes-train`, or "
+            "sweep with --collect; no collect preset writes data/nowhere.h5)") in out, out
+    assert not (here / "sw").exists()

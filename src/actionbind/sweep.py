@@ -202,6 +202,19 @@ def missing_data(jobs: list[dict[str, Any]]) -> dict[str, str | None]:
     return {p: presets.collect_preset_for(p) for p in sorted(need) if not Path(p).exists()}
 
 
+def missing_note(job: dict[str, Any], missing: dict[str, str | None]) -> str:
+    """" (data missing: PATH; run `actionbind collect PRESET`)" for a job whose datasets are among ``missing``
+    (:func:`missing_data`), else ""."""
+    gone = [p for p in (job["config"]["train_data"], *job["config"]["eval_data"]) if p in missing]
+    if not gone:
+        return ""
+    writers = list(dict.fromkeys(f"`actionbind collect {missing[p]}`" for p in gone if missing[p]))
+    how = f"run {' and '.join(writers)}, or sweep with --collect" if writers else ""
+    if len(writers) < len(gone):
+        how += ("; " if how else "") + "no collect preset writes " + ", ".join(p for p in gone if not missing[p])
+    return f" (data missing: {', '.join(gone)}; {how})"
+
+
 def run_job(spec: dict[str, Any]) -> dict[str, Any]:
     """Train (or resume) one job and evaluate it when its training is complete; returns its outcome."""
     import torch
@@ -392,10 +405,13 @@ def run_sweep(preset_names: list[str], cfg: SweepConfig, overrides: list[str]) -
         f"{n} {s}" for s in ("done", "trained", "partial", "new")
         if (n := sum(v == s for v in states.values()))) + f"); records in {cfg.results}/")
     if cfg.dry_run:
+        missing = missing_data([j for j in jobs if states[j["name"]] != "done"])
         for j in jobs:
             state, done = found[j["name"]]
             if state == "partial":  # how far a time-boxed job has got, and how long it has to go at its pace
                 state += f" ({done}/{j['config']['epochs']} epochs{pace(j, done)})"
+            if state != "done":     # a job listed as runnable would stop at once for want of its data
+                state += missing_note(j, missing)
             print(f"  {j['name']:32s} {state:24s} -> {results.record_path(cfg.results, j['row'], j['seed'])}")
         return states
     todo = [j for j in jobs if states[j["name"]] != "done"]
