@@ -22,6 +22,7 @@ collection never leaves a file that looks finished.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import math
@@ -56,16 +57,92 @@ def library_versions() -> dict[str, str]:
     return out
 
 
+class _WriteSink:
+    """The file a :class:`PartialFile` is written through (h5py's ``fileobj`` driver).
+
+    HDF5 does not survive a failed write: after a full disk (ENOSPC) or a file-size limit (EFBIG) fails a flush,
+    its caches are left half torn down, closing the file fails again, and the interpreter crashes at exit
+    (SIGSEGV in ``H5_term_library``). So a failed write is never reported to HDF5: the first error is kept in
+    :attr:`error`, every later write is dropped, and the writer raises it itself, after HDF5 has closed the
+    (doomed) file cleanly.
+    """
+
+    def __init__(self, path: Path):
+        self._raw = open(path, "w+b", buffering=0)
+        self.error: OSError | None = None
+
+    def seek(self, pos: int, whence: int = 0) -> int:
+        return self._raw.seek(pos, whence)
+
+    def tell(self) -> int:
+        return self._raw.tell()
+
+    def read(self, size: int = -1) -> bytes:
+        return self._raw.read(size)
+
+    def readinto(self, buf) -> int:
+        return self._raw.readinto(buf)          # a short read (of dropped writes) is zero-filled by h5py
+
+    def write(self, buf) -> int:
+        view = memoryview(buf).cast("B")
+        if self.error is None:
+            try:
+                done = 0
+                while done < len(view):         # a raw write may be partial; h5py ignores the count
+                    done += self._raw.write(view[done:])
+            except OSError as e:
+                self.error = e
+        return len(view)
+
+    def truncate(self, size: int | None = None) -> int:
+        if self.error is None:
+            try:
+                return self._raw.truncate(size)
+            except OSError as e:
+                self.error = e
+        return size or 0
+
+    def flush(self) -> None:
+        pass                                    # unbuffered: every write has reached the OS
+
+    def close(self) -> None:
+        try:
+            self._raw.close()
+        except OSError as e:                    # a network file system may report a failed write only here
+            self.error = self.error or e
+
+
 class PartialFile:
     """An HDF5 file written as ``<path>.partial`` and renamed into place by :meth:`close`, the base of every
     dataset writer. Used as a context manager: on an exception the partial file is removed and ``path`` is
-    untouched."""
+    untouched. A write that fails (a full disk, a file-size limit) is an :class:`ActionbindError` naming the
+    file, and leaves no partial file either."""
 
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
         self.tmp = self.path.with_name(self.path.name + ".partial")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = h5py.File(self.tmp, "w")
+        self._closed = False
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._sink = _WriteSink(self.tmp)
+        except OSError as e:
+            raise ActionbindError(f"cannot write {self.path} ({e.strerror})") from None
+        try:
+            self._file = h5py.File(self._sink, "w")
+        except BaseException:
+            self._sink.close()
+            self.tmp.unlink(missing_ok=True)
+            raise
+
+    def _check(self) -> None:
+        """Raise the kept write error, if any, as a one-line error (the caller's ``with`` removes the file)."""
+        e = self._sink.error
+        if e is None:
+            return
+        hint = {errno.ENOSPC: "free space on its disk", errno.EDQUOT: "free space within your disk quota",
+                errno.EFBIG: "raise the file-size limit (ulimit -f)"}.get(e.errno, "check its disk")
+        raise ActionbindError(f"cannot write {self.path} ({e.strerror or e}): no file was written; {hint} and "
+                              "rerun")
 
     def set_attrs(self, **attrs: Any) -> None:
         """File attributes; dicts, lists and tuples are stored as JSON (read back by :func:`decode_attr`)."""
@@ -80,18 +157,37 @@ class PartialFile:
         ds = self._file[name]
         ds.resize(start + len(arr), axis=0)
         ds[start:] = arr
+        self._check()                           # stop at the first failed write, not after the whole collection
 
     def close(self, **final_attrs: Any) -> Path:
         """Finish the file (with ``final_attrs``) and move it into place."""
-        self.set_attrs(**final_attrs)
-        self._file.close()
-        os.replace(self.tmp, self.path)
+        try:
+            self.set_attrs(**final_attrs)
+            self._file.close()                  # the chunk caches and metadata reach the disk here
+            self._sink.close()
+            self._check()
+        except BaseException:
+            self.abort()
+            raise
+        self._closed = True
+        try:
+            os.replace(self.tmp, self.path)
+        except OSError as e:
+            self.tmp.unlink(missing_ok=True)
+            raise ActionbindError(f"cannot write {self.path} ({e.strerror})") from None
         return self.path
 
     def abort(self) -> None:
+        """Close and remove the partial file (again: a no-op)."""
+        if self._closed:
+            return
+        self._closed = True
         try:
             self._file.close()
+        except Exception:  # noqa: BLE001 -- the file is thrown away; the error that led here is the one to see
+            pass
         finally:
+            self._sink.close()
             self.tmp.unlink(missing_ok=True)
 
     def __enter__(self):
@@ -238,9 +334,10 @@ def content_digest(path: str | os.PathLike, chunk_bytes: int = 64 << 20) -> str:
 
 
 def open_dataset(path: str | os.PathLike, fmt: str = FORMAT, required: tuple[str, ...] | None = None,
-                 what: str = "an actionbind dataset") -> h5py.File:
-    """Open a dataset file read-only after checking that it exists, is HDF5, has format ``fmt`` and holds
-    the ``required`` datasets; every failure is an :class:`ActionbindError` naming the file."""
+                 what: str = "an actionbind dataset", version: int = FORMAT_VERSION) -> h5py.File:
+    """Open a dataset file read-only after checking that it exists, is HDF5, has format ``fmt`` at ``version``
+    and holds the ``required`` datasets (an episodes file: at least one episode, the same number in every array
+    and in its ``episodes`` attribute); every failure is an :class:`ActionbindError` naming the file."""
     p = Path(path)
     if not p.exists():
         partial, parts = p.with_name(p.name + ".partial"), p.with_name(p.name + ".parts")
@@ -251,14 +348,51 @@ def open_dataset(path: str | os.PathLike, fmt: str = FORMAT, required: tuple[str
         f = h5py.File(p, "r")
     except OSError as e:
         raise ActionbindError(f"{p} is not a readable HDF5 file ({e.__class__.__name__}: {e})") from None
-    if decode_attr(f.attrs.get("format")) != fmt:
+    try:
+        if decode_attr(f.attrs.get("format")) != fmt:
+            raise ActionbindError(f"{p} is not {what} (attribute format != {fmt!r})")
+        found = decode_attr(f.attrs.get("format_version", version))
+        if found != version:     # a later layout may mean other things by the same names: never guess
+            raise ActionbindError(f"{p}: attribute format_version is {found!r}, but this actionbind reads {fmt} "
+                                  f"files of format_version {version} only")
+        missing = [k for k in (REQUIRED if required is None else required) if k not in f]
+        if missing:
+            raise ActionbindError(f"{p} is missing dataset(s) {missing}")
+        if fmt == FORMAT:
+            _check_episode_counts(p, f)
+    except BaseException:
         f.close()
-        raise ActionbindError(f"{p} is not {what} (attribute format != {fmt!r})")
-    missing = [k for k in (REQUIRED if required is None else required) if k not in f]
-    if missing:
-        f.close()
-        raise ActionbindError(f"{p} is missing dataset(s) {missing}")
+        raise
     return f
+
+
+def _check_episode_counts(p: Path, f: h5py.File) -> None:
+    """Every array of an episodes file leads with the same episode count, the ``episodes`` attribute's (a file
+    edited or merged by hand can disagree, and the loaders would then pair frames with another episode's
+    actions), and that count is not 0 (nothing to train on or rank)."""
+    n = f["frames"].shape[0]
+    other = {k: f[k].shape[0] for k in f if isinstance(f[k], h5py.Dataset) and f[k].ndim and f[k].shape[0] != n}
+    if other:
+        name, m = next(iter(other.items()))
+        raise ActionbindError(f"{p}: dataset {name} holds {m} episodes but frames holds {n}; collect the file again")
+    if "episodes" in f.attrs and decode_attr(f.attrs["episodes"]) != n:
+        raise ActionbindError(f"{p}: attribute episodes is {decode_attr(f.attrs['episodes'])!r} but its arrays hold "
+                              f"{n} episodes (frames {tuple(f['frames'].shape)}); collect the file again")
+    if n == 0:
+        raise ActionbindError(f"{p} holds no episodes (frames {tuple(f['frames'].shape)}): collect it with "
+                              "--episodes 1 or more")
+
+
+def check_state_ids(path: str | os.PathLike, key: str, ids: np.ndarray) -> None:
+    """State ids [E, T+1, ...] must be finite: the ranking's dedup compares them for equality, and a NaN
+    equals nothing, so its duplicates would silently count as negatives."""
+    if ids.dtype.kind not in "fc":
+        return
+    bad = ~np.isfinite(ids).reshape(ids.shape[0], ids.shape[1], -1).all(-1)            # [E, T+1]
+    if bad.any():
+        e, t = np.argwhere(bad)[0]
+        raise ActionbindError(f"{path}: dataset {key} (the state ids) holds NaN or inf at episode {e}, step {t} "
+                              f"({int(bad.sum())} of {bad.size} states); expected finite values")
 
 
 def load_episodes(path: str | os.PathLike, max_episodes: int | None = None) -> Episodes:
@@ -277,4 +411,7 @@ def load_episodes(path: str | os.PathLike, max_episodes: int | None = None) -> E
     T = actions.shape[1]
     if frames.shape[1] != T + int(attrs.get("frame_stack", 1)):
         raise ActionbindError(f"{path}: frames hold {frames.shape[1]} per episode, expected steps+frame_stack")
+    key = attrs.get("state_id", "")
+    if key in extras:
+        check_state_ids(path, key, extras[key])
     return Episodes(Path(path), frames, actions, extras, attrs)
