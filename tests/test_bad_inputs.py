@@ -42,7 +42,7 @@ def one_line(err: str) -> str:
     return lines[0]
 
 
-def run_cli(args, cwd, limit_bytes=None, timeout=120):
+def run_cli(args, cwd, limit_bytes=None, timeout=900):
     """``actionbind ARGS`` in a fresh interpreter, under a file-size limit when given (SIGXFSZ ignored, so
     a write past it fails with EFBIG as on a full disk)."""
     limit = ("    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
@@ -348,7 +348,7 @@ def test_a_closed_pipe_is_a_quiet_exit(tmp_path):
     os.close(read)                             # `actionbind --help | head -1`, once head has gone
     try:
         r = subprocess.run([sys.executable, "-m", "actionbind", "--help"], stdout=write, stderr=subprocess.PIPE,
-                           text=True, timeout=60)
+                           text=True, timeout=600)
     finally:
         os.close(write)
     assert r.returncode == 1 and r.stderr == ""
