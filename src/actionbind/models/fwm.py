@@ -1,5 +1,5 @@
-"""Factored world model (FWM; Biza et al., 2022b, §III and App. C) with optional soft action attention
-(Biza et al., 2022, §3), for the pick-and-place benchmark (``docs/protocol.md``, pick and place).
+"""Factored world model (FWM; Biza et al., 2022b, §III and App. C) with an action binding such as soft action
+attention (Biza et al., 2022, §3), for the pick-and-place benchmark (``docs/protocol.md``, pick and place).
 
 The state is already factored: one 14 x 18 x 18 crop per object (slot k = cube k). Per object:
 
@@ -11,9 +11,11 @@ The state is already factored: one 14 x 18 x 18 crop per object (slot k = cube k
               out_i = h_n([y_i, a_i, agg_i])
 
   with one-hidden-layer MLPs (Linear -> LayerNorm -> ReLU -> Linear).
-* action routing ``a_i`` by the same bindings as the grid worlds (:mod:`actionbind.models.bindings`):
-  ``copy`` gives every slot the normalised (x, y); ``soft`` gives slot k ``alpha_k * value(a)``. alpha is computed once per transition from the input state z and reused in every layer
-  (``attention_per_layer`` recomputes it from y_{l-1}); a rollout recomputes it at every step.
+* action routing ``a_i`` by the bindings of the image models (:mod:`actionbind.models.bindings`, through
+  :meth:`~actionbind.models.bindings.Binding.factored_route`): ``copy`` gives every slot the normalised (x, y);
+  ``soft`` gives slot k ``alpha_k * value(a)``. The routing (alpha) is computed once per transition from the input
+  state z and reused in every layer (``attention_per_layer`` recomputes it from y_{l-1}); a rollout recomputes it
+  at every step.
 
 The loss is C-SWM's slot-mean hinge (FWM Eq. 5): :func:`actionbind.models.loss.contrastive_loss` with
 ``mode="slot_mean"`` works on this model as it is, through :meth:`FactoredWorldModel.encode` and
@@ -85,7 +87,7 @@ class GNNLayer(nn.Module):
 
     Args:
         embed_dim: Dz.
-        node_action_dim: size of the action row each node MLP receives (Da, or the value size under soft).
+        node_action_dim: size of the action row each node MLP receives (the binding's, e.g. Da or soft's value).
         edge_action_dim: size of the raw action the edge MLP also receives (0: none).
         num_slots: K.
         hidden: hidden width of the edge and node MLPs.
@@ -110,9 +112,10 @@ class GNNLayer(nn.Module):
                 alpha: torch.Tensor | None = None) -> torch.Tensor:
         """y [B, K, Dz], node_action [B, K, An], edge_action [B, Ae] or None -> GNN_l(y, a) [B, K, Dz].
 
-        With ``alpha`` [B, K] (soft attention), ``node_action`` is one value per sample [B, An] and slot k's
-        action row is ``alpha_k * value``. The fast path then projects the value once per sample through the
-        node MLP's first Linear, ``W (alpha_k v) = alpha_k (W v)``, instead of once per slot.
+        With per-slot weights ``alpha`` [B, K] (from the binding's ``factored_route``, e.g. soft attention's),
+        ``node_action`` is one row per sample [B, An] and slot k's action row is ``alpha_k * row``. The fast
+        path then projects the row once per sample through the node MLP's first Linear,
+        ``W (alpha_k v) = alpha_k (W v)``, instead of once per slot.
         """
         if self.kernels == "reference" or alpha is None:
             if alpha is not None:
@@ -163,10 +166,10 @@ class GNNLayer(nn.Module):
 
 
 class FactoredWorldModel(nn.Module):
-    """Encoder + residual GNN stack (+ soft attention); the interface of :class:`WorldModel` for training.
+    """Encoder + residual GNN stack (+ the binding's attention); the interface of :class:`WorldModel` for training.
 
     Args:
-        cfg: the factored model's settings (L, Dz, K, widths, binding copy or soft).
+        cfg: the factored model's settings (L, Dz, K, widths, binding).
     """
 
     has_compiled_kernels = True
@@ -185,7 +188,7 @@ class FactoredWorldModel(nn.Module):
         if cfg.xavier_init:
             init_conv_xavier(self)
         self.kernels = "eager"
-        """``reference``: soft attention's action rows built per slot before the GNN (see :meth:`node_action`)."""
+        """``reference``: the binding's action rows built per slot before the GNN (see :meth:`node_action`)."""
 
     def kernels_engage(self, batch: int) -> bool:
         """Whether a training batch of this size reaches the compiled edge kernel's size threshold."""
@@ -197,9 +200,9 @@ class FactoredWorldModel(nn.Module):
         return self.encoder(obs).float()
 
     def attention_weights(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """alpha [B, K] (fp32, rows sum to one) of the action over the objects; soft binding only."""
+        """alpha [B, K] (fp32, rows sum to one) of the action over the objects; bindings with attention only."""
         if self.attention is None:
-            raise ValueError("binding 'copy' has no attention")
+            raise ValueError(f"binding {self.cfg.binding!r} has no attention")
         return self.attention.weights(z, action)
 
     def route(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -207,12 +210,10 @@ class FactoredWorldModel(nn.Module):
         return self.binding.route(self, z, action)
 
     def node_action(self, z: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """What :class:`GNNLayer` takes as the action: the per-slot rows :meth:`route` gives, ``(rows [B, K, An],
-        None)``; or for soft attention off the reference kernels ``(value [B, An], alpha [B, K])``, whose rows
-        the layer forms implicitly."""
-        if self.attention is None or self.kernels == "reference":
-            return self.route(z, action), None                                # [B, K, An]
-        return self.attention.value(action), self.attention_weights(z, action)  # [B, An], [B, K]
+        """What :class:`GNNLayer` takes as the action, as the binding routes it: per-slot rows ``(rows [B, K, An],
+        None)``, or ``(row [B, An], weights [B, K])`` whose rows the layer forms implicitly (soft attention off
+        the reference kernels: value and alpha)."""
+        return self.binding.factored_route(self, z, action)
 
     def step(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """One predicted transition: z [B, K, Dz], action [B, Da] -> z' = y_L [B, K, Dz]."""
@@ -220,8 +221,8 @@ class FactoredWorldModel(nn.Module):
         a, alpha = self.node_action(z, action)                                # once from z
         y = z
         for i, layer in enumerate(self.layers):
-            if i and self.cfg.attention_per_layer and self.attention is not None:
-                a, alpha = self.node_action(y, action)                        # alpha from y_{l-1}
+            if i and self.cfg.attention_per_layer:
+                a, alpha = self.node_action(y, action)                        # routed from y_{l-1}
             y = y + layer(y, a, edge_action, alpha).float()                   # [B, K, Dz] fp32 residual
         return y
 
