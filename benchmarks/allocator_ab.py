@@ -51,6 +51,7 @@ def measure_preset(name: str, steps: int) -> dict:
 
     from actionbind import presets
     from actionbind.data import training_set
+    from actionbind.kinds import spec_for
     from actionbind.models import build_model
     from actionbind.models.kernels import resolve_kernels, set_kernels
     from actionbind.precision import resolve_precision, tune_cpu_allocator
@@ -64,7 +65,7 @@ def measure_preset(name: str, steps: int) -> dict:
     torch.manual_seed(0)
     model = build_model(cfg)
     wanted = cfg.kernels if cfg.kernels != "auto" or model.kernels_engage(cfg.batch_size) else "eager"
-    kernels = resolve_kernels(wanted, device, model.has_compiled_kernels)
+    kernels = resolve_kernels(wanted, device, spec_for(cfg.model.kind).compiled_kernels)
     set_kernels(model, kernels)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, fused=True)
     scaler = torch.amp.GradScaler("cuda", enabled=False)

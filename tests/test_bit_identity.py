@@ -256,12 +256,12 @@ def test_same_seed_same_numbers(name, data, golden, tmp_path, monkeypatch, one_t
 
 
 def test_cases_cover_every_binding_of_every_kind():
-    from actionbind.config import MODEL_CONFIGS
+    """A binding or model kind added to the registries needs its golden record here."""
+    from actionbind.kinds import KINDS, binding_names
 
-    kinds = {name.split("-")[0] for name in CASES}
-    assert kinds == set(MODEL_CONFIGS)
-    assert {n.split("-")[1] for n in CASES if n.startswith("cswm")} == {"copy", "indexed", "soft", "hard"}
-    assert {n.split("-")[1] for n in CASES if n.startswith("fwm")} == {"copy", "soft"}
+    assert {name.split("-")[0] for name in CASES} == set(KINDS)
+    for kind in KINDS:
+        assert {n.split("-")[1] for n in CASES if n.startswith(f"{kind}-")} == set(binding_names(kind)), kind
 
 
 if __name__ == "__main__":

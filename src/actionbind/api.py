@@ -21,6 +21,7 @@ import torch
 
 from actionbind.config import TrainConfig
 from actionbind.errors import ActionbindError
+from actionbind.kinds import spec_for
 
 
 @dataclass
@@ -41,26 +42,10 @@ class Run:
         return next(self.model.parameters()).device
 
     def _obs_tensor(self, obs: Any) -> tuple[torch.Tensor, bool]:
-        """Model input [B, ...] from env observations, and whether a single one was given."""
+        """Model input [B, ...] from env observations, and whether a single one was given (the model kind's
+        ``api_input``: :func:`image_input`, :func:`factored_input`)."""
         m = self.config.model
-        if m.kind == "fwm":
-            x = torch.as_tensor(np.asarray(obs) if not torch.is_tensor(obs) else obs)
-            single = x.dim() == 4                                    # [K, C, n, n]
-            return (x[None] if single else x).to(self.device), single
-        x = torch.as_tensor(obs) if torch.is_tensor(obs) else torch.from_numpy(np.ascontiguousarray(obs))
-        C, S = m.in_channels, m.image_size
-        if x.dim() not in (3, 4):
-            raise ActionbindError(f"observations must be [H, W, C] / [C, H, W] or a batch of them, got {tuple(x.shape)}")
-        single = x.dim() == 3
-        x = x[None] if single else x
-        if x.shape[1:] == (S, S, C) and x.shape[1:] != (C, S, S):
-            x = x.permute(0, 3, 1, 2)                                # HWC (as the envs return) -> CHW
-        if x.shape[1:] != (C, S, S):
-            raise ActionbindError(f"observations of shape {tuple(x.shape[1:])} do not fit the model "
-                                  f"({C} channels, {S} x {S} px; HWC or CHW)")
-        if x.dtype != torch.uint8 and not x.is_floating_point():
-            raise ActionbindError(f"observations must be uint8 in [0, 255] or float in [0, 1], got {x.dtype}")
-        return x.contiguous().to(self.device), single
+        return spec_for(m.kind).load("api_input")(obs, m, self.device)
 
     @torch.no_grad()
     def encode(self, obs: Any) -> torch.Tensor:
@@ -115,6 +100,33 @@ class Run:
         zb, ab, single = self._batch(z.to(self.device), action.to(self.device))
         out = self.model.attention_weights(zb, ab)
         return out[0] if single else out
+
+
+def image_input(obs: Any, m: Any, device: torch.device) -> tuple[torch.Tensor, bool]:
+    """Image model input [B, C, H, W] (uint8 or float, on ``device``) from one observation or a batch, HWC as the
+    envs return them or CHW, checked against the model config ``m``; and whether a single one was given."""
+    x = torch.as_tensor(obs) if torch.is_tensor(obs) else torch.from_numpy(np.ascontiguousarray(obs))
+    C, S = m.in_channels, m.image_size
+    if x.dim() not in (3, 4):
+        raise ActionbindError(f"observations must be [H, W, C] / [C, H, W] or a batch of them, got {tuple(x.shape)}")
+    single = x.dim() == 3
+    x = x[None] if single else x
+    if x.shape[1:] == (S, S, C) and x.shape[1:] != (C, S, S):
+        x = x.permute(0, 3, 1, 2)                                    # HWC (as the envs return) -> CHW
+    if x.shape[1:] != (C, S, S):
+        raise ActionbindError(f"observations of shape {tuple(x.shape[1:])} do not fit the model "
+                              f"({C} channels, {S} x {S} px; HWC or CHW)")
+    if x.dtype != torch.uint8 and not x.is_floating_point():
+        raise ActionbindError(f"observations must be uint8 in [0, 255] or float in [0, 1], got {x.dtype}")
+    return x.contiguous().to(device), single
+
+
+def factored_input(obs: Any, m: Any, device: torch.device) -> tuple[torch.Tensor, bool]:
+    """Factored model input [B, K, C, n, n] from one factored state [K, C, n, n] or a batch of them; and whether
+    a single one was given."""
+    x = torch.as_tensor(np.asarray(obs) if not torch.is_tensor(obs) else obs)
+    single = x.dim() == 4                                            # [K, C, n, n]
+    return (x[None] if single else x).to(device), single
 
 
 def load_run(path: str | os.PathLike, weights: str = "model.safetensors", device: str = "cpu") -> Run:

@@ -33,6 +33,8 @@ import torch
 
 from actionbind import interrupt
 from actionbind.config import FWMConfig, ModelConfig, TrainConfig
+from actionbind.errors import ActionbindError
+from actionbind.kinds import KINDS, ModelSpec, binding_names, spec_for
 from actionbind.models import build_model
 from actionbind.models.kernels import resolve_kernels, set_kernels
 from actionbind.precision import resolve_device, resolve_precision, tune_cpu_allocator
@@ -114,16 +116,25 @@ def matmul_peaks(precision: str, device: torch.device = torch.device("cpu")) -> 
     return out
 
 
-def model_config(encoder: str, binding: str, slots: int = 5, layers: int = 1) -> ModelConfig | FWMConfig:
+def model_config(encoder: str, binding: str, slots: int = 5, layers: int | None = 1) -> ModelConfig | FWMConfig:
     """The benchmarked model of an encoder: small (Shapes) and large (Cubes) with the presets' 14-dim
     position actions, medium as the Atari presets (``slots`` objects, D = 4, one-hot actions of 6), fwm the
-    factored model with ``layers`` GNN layers."""
-    if encoder == "fwm":
-        return FWMConfig(binding=binding, layers=layers)
-    if encoder == "medium":
-        return ModelConfig(binding=binding, encoder="medium", in_channels=6, num_slots=slots, embed_dim=4,
-                           action_dim=6)
-    return ModelConfig(binding=binding, encoder=encoder)
+    factored model with ``layers`` GNN layers (the encoder's model kind's :class:`KindBench`)."""
+    return bench_of(encoder).model(encoder, binding, slots, layers)
+
+
+def bench_of(encoder: str) -> "KindBench":
+    """The :class:`KindBench` of the encoder's model kind."""
+    return encoder_kind(encoder).load("bench")
+
+
+def encoder_kind(encoder: str) -> ModelSpec:
+    """The spec of the model kind that lists ``encoder`` in its ``bench_encoders``."""
+    for spec in KINDS.values():
+        if encoder in spec.bench_encoders:
+            return spec
+    known = [e for spec in KINDS.values() for e in spec.bench_encoders]
+    raise ActionbindError(f"--encoders: unknown encoder {encoder!r}; known: {', '.join(known)}")
 
 
 def _batch(cfg: ModelConfig, B: int):
@@ -153,6 +164,55 @@ def _fwm_batch(cfg: FWMConfig, B: int):
     return obs, torch.rand(B, cfg.action_dim, generator=g) * 2 - 1, nxt, torch.randperm(B, generator=g)
 
 
+@dataclass(frozen=True)
+class KindBench:
+    """How ``actionbind bench`` builds, feeds and trains the models of one model kind (its spec's ``bench``)."""
+
+    cases: Callable[[BenchConfig, str], list[tuple[int, int | None]]]
+    """(bench config, encoder) -> (slots, GNN layers or None) of every model timed; rows carry ``layers`` when
+    it is not None."""
+    model: Callable[[str, str, int, int | None], ModelConfig | FWMConfig]
+    """(encoder, binding, slots, layers) -> the model config."""
+    batch: Callable[[ModelConfig | FWMConfig, int], tuple[torch.Tensor, ...]]
+    """(model config, B) -> (obs, action, next_obs, negatives' permutation) as training feeds the model."""
+    batch_size: Callable[[BenchConfig, str], int]
+    """(bench config, encoder) -> the batch size of its steps."""
+    hinge: str
+    """The hinge mode of the training step (``TrainConfig.hinge_mode``)."""
+
+
+def _cswm_cases(cfg: BenchConfig, encoder: str) -> list[tuple[int, int | None]]:
+    return [(k, None) for k in (cfg.atari_slots if encoder == "medium" else (5,))]   # K per Atari game
+
+
+def _cswm_model(encoder: str, binding: str, slots: int, layers: int | None) -> ModelConfig:
+    if encoder == "medium":
+        return ModelConfig(binding=binding, encoder="medium", in_channels=6, num_slots=slots, embed_dim=4,
+                           action_dim=6)
+    return ModelConfig(binding=binding, encoder=encoder)
+
+
+def _cswm_batch_size(cfg: BenchConfig, encoder: str) -> int:
+    return cfg.large_batch if encoder == "large" else cfg.batch
+
+
+def _fwm_cases(cfg: BenchConfig, encoder: str) -> list[tuple[int, int | None]]:
+    return [(5, n) for n in cfg.fwm_layers]                 # K = 6 objects whatever ``slots`` says
+
+
+def _fwm_model(encoder: str, binding: str, slots: int, layers: int | None) -> FWMConfig:
+    return FWMConfig(binding=binding, layers=layers or 1)
+
+
+CSWM_BENCH = KindBench(cases=_cswm_cases, model=_cswm_model, batch=_batch, batch_size=_cswm_batch_size,
+                       hinge="per_slot")
+"""The image models: one per encoder, the medium (Atari) one per slot count of ``atari_slots``."""
+
+FWM_BENCH = KindBench(cases=_fwm_cases, model=_fwm_model, batch=_fwm_batch,
+                      batch_size=lambda cfg, encoder: cfg.large_batch, hinge="slot_mean")
+"""The factored model: one per GNN depth of ``fwm_layers``, at the large batch."""
+
+
 def train_step_closure(cfg: ModelConfig | FWMConfig, B: int, precision: str, kernels: str = "eager",
                        device: torch.device = torch.device("cpu")) -> tuple[Callable[[], None], int]:
     """One configuration's training step (:func:`actionbind.train.train_step`, as ``actionbind train`` runs it;
@@ -161,12 +221,12 @@ def train_step_closure(cfg: ModelConfig | FWMConfig, B: int, precision: str, ker
     from torch.utils.flop_counter import FlopCounterMode
 
     torch.manual_seed(0)
-    factored = isinstance(cfg, FWMConfig)
+    kind = spec_for(cfg.kind).load("bench")
     model = set_kernels(build_model(cfg).to(device), kernels)
     opt = torch.optim.Adam(model.parameters(), lr=5e-4, fused=kernels != "reference")
     scaler = torch.amp.GradScaler(device.type, enabled=precision == "fp16")
-    obs, a, nxt, perm = (t.to(device) for t in (_fwm_batch(cfg, B) if factored else _batch(cfg, B)))
-    mode = "slot_mean" if factored else "per_slot"
+    obs, a, nxt, perm = (t.to(device) for t in kind.batch(cfg, B))
+    mode = kind.hinge
 
     def step():
         train_step(model, opt, scaler, (obs, a, nxt), perm, device, precision, mode=mode)
@@ -197,24 +257,20 @@ def time_interleaved(steps: dict[str, Callable[[], None]], rounds: dict[str, int
 
 
 def _cases(cfg: BenchConfig):
-    """(encoder, slots, GNN layers) of every benchmarked model: one per Atari slot count for the medium encoder,
-    one per depth for the factored model, one otherwise (whose slots and layers ``model_config`` ignores)."""
+    """(encoder, slots, GNN layers or None) of every benchmarked model, as the encoder's model kind lists them:
+    one per Atari slot count for the medium encoder, one per depth for the factored model, one otherwise."""
     for enc in cfg.encoders:
-        if enc == "medium":
-            yield from ((enc, k, 1) for k in cfg.atari_slots)
-        elif enc == "fwm":
-            yield from ((enc, 5, n) for n in cfg.fwm_layers)
-        else:
-            yield enc, 5, 1
+        yield from ((enc, slots, layers) for slots, layers in bench_of(enc).cases(cfg, enc))
 
 
 def bench_training(cfg: BenchConfig, precision: str, device: torch.device = torch.device("cpu")) -> list[dict]:
     rows = []
     compiled = resolve_kernels(cfg.kernels, device)
     for enc, slots, layers in _cases(cfg):
-        B = cfg.batch if enc in ("small", "medium") else cfg.large_batch
+        spec = encoder_kind(enc)
+        B = spec.load("bench").batch_size(cfg, enc)
         for binding in cfg.models:
-            if enc == "fwm" and binding not in ("copy", "soft"):
+            if binding not in binding_names(spec.name):   # a binding the kind does not take (hard: image models only)
                 continue
             mcfg = model_config(enc, binding, slots, layers)
             # the kernels training would run: eager for the factored model and where no kernel reaches its size
@@ -235,7 +291,7 @@ def bench_training(cfg: BenchConfig, precision: str, device: torch.device = torc
                 r = {"ms_per_step": 1000 * sec, "transitions_per_s": B / sec, "flops_per_step": flops[(path, prec, k)],
                      "flop_per_s": flops[(path, prec, k)] / sec}
                 r.update(model=binding, encoder=enc, slots=mcfg.num_slots, batch=B, path=path, precision=prec,
-                         kernels=k, device=str(device), **({"layers": layers} if enc == "fwm" else {}))
+                         kernels=k, device=str(device), **({"layers": layers} if layers is not None else {}))
                 rows.append(r)
                 print(f"  {label(r)} {binding:4s} {path:9s} {prec:4s} {k:8s} {r['ms_per_step']:9.1f} ms/step "
                       f"{r['transitions_per_s']:8.0f} tr/s {r['flops_per_step'] / 1e9:7.1f} GFLOP "
@@ -247,7 +303,7 @@ def label(row: dict) -> str:
     """Encoder name of a result row, with K for the medium (Atari) encoder (``medium-K3``) and L for the
     factored model (``fwm-L1``)."""
     name = (f"{row['encoder']}-K{row['slots']}" if row["encoder"] == "medium"
-            else f"fwm-L{row.get('layers', 1)}" if row["encoder"] == "fwm" else row["encoder"])
+            else f"{row['encoder']}-L{row['layers']}" if "layers" in row else row["encoder"])
     return f"{name:9s}"
 
 

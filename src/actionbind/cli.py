@@ -110,7 +110,8 @@ def cmd_train(args: list[str]) -> int:
 
 
 def cmd_eval(args: list[str]) -> int:
-    from actionbind.evaluate import EVAL_CONFIGS, evaluate_config
+    from actionbind.evaluate import eval_config_class, evaluate_config
+    from actionbind.kinds import DEFAULT_KIND
     from actionbind.report.tables import format_result
     from actionbind.runs import load_config
 
@@ -122,13 +123,14 @@ def cmd_eval(args: list[str]) -> int:
         args = [str(zoo.find(args[1])), *args[2:]]
     if not args or args[0].startswith("-"):
         if any(a in ("-h", "--help") for a in args):
-            _tyro(EVAL_CONFIGS["cswm"], EVAL_CONFIGS["cswm"](), args, "actionbind eval RUN")
+            cls = eval_config_class(DEFAULT_KIND)
+            _tyro(cls, cls(), args, "actionbind eval RUN")
         raise UsageError("usage: actionbind eval RUN_DIR | MODEL.safetensors | --pretrained ROW [--data EVAL.h5 ...] "
                          "(--help after the run lists the options of its kind of run)")
     run, args = args[0], args[1:]
     train_cfg, preset = load_config(run)
     kind = train_cfg.model.kind
-    cls = EVAL_CONFIGS[kind]
+    cls = eval_config_class(kind)
     from actionbind.runs import is_entry
 
     cfg = _tyro(cls, cls(run=run, save=not is_entry(run)), args, f"actionbind eval RUN ({kind} run)")

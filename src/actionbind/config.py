@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from actionbind.errors import ActionbindError
+from actionbind.kinds import DEFAULT_KIND, KINDS, binding_names, config_classes, spec_for
 from actionbind.validation import _flag, choice, device_name, file_name, non_negative, positive
 
-Binding = Literal["copy", "indexed", "soft", "hard"]
 EncoderKind = Literal["small", "medium", "large"]
 Precision = Literal["auto", "fp32", "bf16", "fp16"]
 
@@ -24,9 +24,10 @@ class ModelConfig:
     """The image world model of the grid worlds and Atari (C-SWM with an action binding)."""
 
     kind: Literal["cswm"] = "cswm"
-    """Model kind tag (``actionbind.models.MODELS``)."""
-    binding: Binding = "hard"
-    """How the action reaches the slots: copy (C-SWM baseline), indexed (object-indexed), soft, hard attention."""
+    """Model kind tag (its spec: ``actionbind.kinds.KINDS``)."""
+    binding: str = "hard"
+    """How the action reaches the slots: copy (C-SWM baseline), indexed (object-indexed), soft or hard
+    attention; any binding registered for cswm models is accepted (actionbind.kinds.register_binding)."""
     encoder: EncoderKind = "small"
     """Object extractor: small (Shapes), medium (Atari), large (Cubes)."""
     in_channels: int = 3
@@ -49,8 +50,7 @@ class ModelConfig:
     """Hard attention: build the value MLP the original code builds but never uses (parameter-count parity)."""
 
     def __post_init__(self):
-        if self.binding not in ("copy", "indexed", "soft", "hard"):
-            raise ActionbindError(f"model.binding must be copy, indexed, soft or hard, got {self.binding!r}")
+        choice(self, "binding", binding_names(self.kind), prefix="model.")
         if self.encoder not in ("small", "medium", "large"):
             raise ActionbindError(f"model.encoder must be small, medium or large, got {self.encoder!r}")
         if self.binding == "indexed" and self.action_dim != 4 * self.num_slots:
@@ -69,9 +69,10 @@ class FWMConfig:
     """The factored world model of the pick-and-place benchmark (``docs/protocol.md``, pick and place)."""
 
     kind: Literal["fwm"] = "fwm"
-    """Model kind tag (``actionbind.models.MODELS``)."""
-    binding: Literal["copy", "soft"] = "copy"
-    """copy: the action goes to every slot (the paper's Fig. 1 baseline); soft: soft action attention."""
+    """Model kind tag (its spec: ``actionbind.kinds.KINDS``)."""
+    binding: str = "copy"
+    """copy: the action goes to every slot (the paper's Fig. 1 baseline); soft: soft action attention; any
+    binding registered for fwm models is accepted (actionbind.kinds.register_binding)."""
     layers: int = 1
     """L, the number of residual GNN layers with separate weights (the paper sweeps 1-4)."""
     embed_dim: int = 8
@@ -102,7 +103,7 @@ class FWMConfig:
         return 3 if self.action_type_bit else 2
 
     def __post_init__(self):
-        choice(self, "binding", ("copy", "soft"), prefix="model.")
+        choice(self, "binding", binding_names(self.kind), prefix="model.")
         positive(self, "layers", "embed_dim", "num_slots", "in_channels", "hidden", "edge_dim", "value_dim",
                  prefix="model.")
         if self.crop_size != 18:
@@ -187,8 +188,10 @@ class TrainConfig:
     """W&B project of --track."""
 
     def __post_init__(self):
-        if not isinstance(self.model, (ModelConfig, FWMConfig)):
-            raise ActionbindError(f"model must be a ModelConfig or an FWMConfig, got {type(self.model).__name__}")
+        classes = config_classes()
+        if not isinstance(self.model, classes):
+            raise ActionbindError(f"model must be one of {', '.join(c.__name__ for c in classes)}, "
+                                  f"got {type(self.model).__name__}")
         for name in ("epochs", "batch_size", "log_every", "threads", "max_train_episodes", "seed", "fit_check"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int):
@@ -218,9 +221,6 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
-MODEL_CONFIGS = {"cswm": ModelConfig, "fwm": FWMConfig}
-
-
 def _fields(cls: type, d: dict[str, Any], where: str) -> dict[str, Any]:
     unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
     if unknown:
@@ -232,16 +232,15 @@ def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
     """A TrainConfig from its dict (``config.json``). Also reads the layout before the model kind became a tag
     of ``model`` (``model_kind`` with ``model`` and ``fwm`` beside each other)."""
     d = dict(d)
-    if "model_kind" in d or "fwm" in d:                       # the earlier layout
-        kind = d.pop("model_kind", "cswm")
-        cswm, fwm = d.pop("model", {}), d.pop("fwm", {})
-        model_d = dict(fwm if kind == "fwm" else cswm, kind=kind)
+    sections = {spec.legacy_key for spec in KINDS.values()} - {"model"}    # beside ``model``: only earlier layouts
+    if "model_kind" in d or sections & d.keys():              # the earlier layout
+        kind = d.pop("model_kind", DEFAULT_KIND)
+        sections = {spec.legacy_key: d.pop(spec.legacy_key, {}) for spec in KINDS.values()}
+        model_d = dict(sections[spec_for(kind).legacy_key], kind=kind)
     else:
         model_d = dict(d.pop("model", {}))
-        model_d.setdefault("kind", "cswm")
-    cls = MODEL_CONFIGS.get(model_d["kind"])
-    if cls is None:
-        raise ActionbindError(f"unknown model kind {model_d['kind']!r}; known: {', '.join(MODEL_CONFIGS)}")
+        model_d.setdefault("kind", DEFAULT_KIND)
+    cls = spec_for(model_d["kind"]).load("config")
     model = cls(**_fields(cls, model_d, "model"))
     return TrainConfig(model=model, **_fields(TrainConfig, d, "config"))
 

@@ -6,9 +6,9 @@ paper's code; after every epoch that beats the best score the weights are kept, 
 run's final model. Every epoch ends with a checkpoint, so ``--resume`` continues an interrupted run from the
 last finished epoch with identical RNG streams.
 
-The model config's kind picks the data and the model through their registries
-(:data:`actionbind.data.TRAINING_SETS`, :data:`actionbind.models.MODELS`): image world models for the grid
-worlds and Atari, the factored model for pick and place; the loop, the step and the loss are the same.
+The model config's kind picks the data and the model through its spec (:func:`actionbind.kinds.spec_for`):
+image world models for the grid worlds and Atari, the factored model for pick and place; the loop, the step and
+the loss are the same.
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ from actionbind.data import training_set
 from actionbind.data.checks import check_data
 from actionbind.data.hdf5 import content_digest
 from actionbind.errors import ActionbindError
+from actionbind.kinds import spec_for
 from actionbind.models import build_model
 from actionbind.models.kernels import resolve_kernels, set_kernels
 from actionbind.models.loss import contrastive_loss, energy_norm
@@ -164,7 +165,7 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
     model = build_model(cfg).to(device)
     # auto: compile only where some kernel would engage (no compiler probe for small batches)
     wanted = cfg.kernels if cfg.kernels != "auto" or model.kernels_engage(cfg.batch_size) else "eager"
-    kernels = resolve_kernels(wanted, device, model.has_compiled_kernels)
+    kernels = resolve_kernels(wanted, device, spec_for(cfg.model.kind).compiled_kernels)
     set_kernels(model, kernels)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), eps=1e-8, fused=True)
     scaler = torch.amp.GradScaler("cuda", enabled=precision == "fp16")

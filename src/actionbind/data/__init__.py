@@ -71,14 +71,9 @@ def _collect(cfg: Any) -> dict:
 
 
 def training_set(cfg: Any, device: Any = "cpu"):
-    """The training transitions of a TrainConfig for its model kind (:data:`TRAINING_SETS`), checked against
-    the model config: ``len(data)`` samples and ``data.batch(idx) -> (obs, action, next_obs)``."""
-    import importlib
+    """The training transitions of a TrainConfig for its model kind (the spec's ``training_set``, imported when
+    used: pick and place needs its extra), checked against the model config: ``len(data)`` samples and
+    ``data.batch(idx) -> (obs, action, next_obs)``."""
+    from actionbind.kinds import spec_for
 
-    module, name = TRAINING_SETS[cfg.model.kind].rsplit(".", 1)
-    return getattr(importlib.import_module(module), name).for_training(cfg, device)
-
-
-TRAINING_SETS = {"cswm": "actionbind.data.datasets.TransitionSet",
-                 "fwm": "actionbind.data.pickplace.datasets.PickPlaceTransitions"}
-"""Model kind -> the dataset class it trains on (imported when used: pick and place needs its extra)."""
+    return spec_for(cfg.model.kind).load("training_set").for_training(cfg, device)

@@ -24,23 +24,22 @@ def env_family(env_id: str) -> str:
 
 
 def describe(path: str | Path, kind: str) -> dict[str, Any]:
-    """Attributes and dataset shapes of a data file of model ``kind`` (cswm: episodes, fwm: pick and place)."""
-    from actionbind.data.hdf5 import decode_attr, open_dataset
+    """Attributes and dataset shapes of a data file of model ``kind`` (cswm: episodes, fwm: pick and place),
+    opened by the kind's spec (``open_data``)."""
+    from actionbind.data.hdf5 import decode_attr
+    from actionbind.kinds import spec_for
 
-    if kind == "fwm":
-        from actionbind.data.pickplace.store import open_pickplace
-
-        opened = open_pickplace(path)
-    else:
-        opened = open_dataset(path)
-    with opened as f:
+    with spec_for(kind).load("open_data")(path) as f:
         return {"attrs": {k: decode_attr(v) for k, v in f.attrs.items()},
                 "shapes": {k: tuple(f[k].shape) for k in f.keys()}}
 
 
 def check_data(cfg: Any, path: str | Path, role: str = "train", horizon: int = 10) -> dict[str, Any]:
     """Raise a one-line :class:`ActionbindError` when ``path`` cannot serve as ``role`` data ("train" or
-    "eval") of the TrainConfig ``cfg``; returns the file's description."""
+    "eval") of the TrainConfig ``cfg``; returns the file's description. The checks of the model kind are its
+    spec's ``check_data`` (:func:`check_episodes`, :func:`check_pickplace`)."""
+    from actionbind.kinds import spec_for
+
     m = cfg.model
     what = f"{role} data {path}"
     if not Path(path).exists():
@@ -48,18 +47,30 @@ def check_data(cfg: Any, path: str | Path, role: str = "train", horizon: int = 1
 
         writer = collect_preset_for(path)
         raise ActionbindError(f"{what}: no such file (`actionbind collect {writer or 'PRESET'}` writes it)")
-    info = describe(path, m.kind)
-    attrs, shapes = info["attrs"], info["shapes"]
-    fam = env_family(attrs.get("env_id", ""))
+    spec = spec_for(m.kind)
+    info = describe(path, spec.name)
+    fam = env_family(info["attrs"].get("env_id", ""))
     if cfg.env and fam != cfg.env:
-        raise ActionbindError(f"{what} comes from {attrs.get('env_id')!r} but the config trains a {cfg.env} model "
-                              f"(pick the {fam or 'matching'} preset, or pass --env {fam})")
-    if m.kind == "fwm":
-        crops = shapes["crops"]                                   # [S, K, 2, 3, n, n]
-        if crops[1] != m.num_slots or 7 * crops[2] != m.in_channels:
-            raise ActionbindError(f"{what}: states hold {crops[1]} objects of {7 * crops[2]} channels, but "
-                                  f"--model.num-slots is {m.num_slots} and --model.in-channels is {m.in_channels}")
-        return info
+        raise ActionbindError(f"{what} comes from {info['attrs'].get('env_id')!r} but the config trains a {cfg.env} "
+                              f"model (pick the {fam or 'matching'} preset, or pass --env {fam})")
+    spec.load("check_data")(cfg, what, info, role, horizon)
+    return info
+
+
+def check_pickplace(cfg: Any, what: str, info: dict[str, Any], role: str, horizon: int) -> None:
+    """A pick-and-place file against a factored model config: objects and channels of its states."""
+    m = cfg.model
+    crops = info["shapes"]["crops"]                              # [S, K, 2, 3, n, n]
+    if crops[1] != m.num_slots or 7 * crops[2] != m.in_channels:
+        raise ActionbindError(f"{what}: states hold {crops[1]} objects of {7 * crops[2]} channels, but "
+                              f"--model.num-slots is {m.num_slots} and --model.in-channels is {m.in_channels}")
+
+
+def check_episodes(cfg: Any, what: str, info: dict[str, Any], role: str, horizon: int) -> None:
+    """An episode file (grid worlds, Atari) against an image model config: channels, image size, action space,
+    and for eval data the episode length and the state ids a dedup needs."""
+    m = cfg.model
+    attrs, shapes = info["attrs"], info["shapes"]
     frames = shapes["frames"]                                    # [E, T + stack, ...]
     layout, stack = attrs.get("frame_layout", "HWC"), int(attrs.get("frame_stack", 1))
     channels = (frames[-1] if layout == "HWC" else frames[2]) * stack
@@ -82,4 +93,3 @@ def check_data(cfg: Any, path: str | Path, role: str = "train", horizon: int = 1
             raise ActionbindError(f"{what}: episodes have {steps} steps, the evaluation rolls out {horizon}")
         if cfg.eval_dedup != "none" and not attrs.get("state_id"):
             raise ActionbindError(f"{what}: --eval-dedup {cfg.eval_dedup} needs state ids, which this file lacks")
-    return info

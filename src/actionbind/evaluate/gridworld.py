@@ -163,6 +163,31 @@ def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlatio
     return results
 
 
+def evaluate_training_run(run_dir: str | Path, cfg, save: bool = True) -> dict:
+    """The end-of-training evaluation of a grid-world or Atari run (TrainConfig ``cfg``) on its one eval dataset,
+    with the run's dedup and, with ``eval_unseen``, the scores of the queries its train data does not hold."""
+    if len(cfg.eval_data) != 1:
+        raise ActionbindError(f"run {run_dir}: a {cfg.env or 'grid-world'} evaluation takes one eval dataset, "
+                              f"the config names {len(cfg.eval_data)}")
+    return evaluate(run_dir, cfg.eval_data[0], dedup=cfg.eval_dedup, device=cfg.device,
+                    unseen_in=cfg.train_data if cfg.eval_unseen else None, save=save, progress=save)
+
+
+def evaluate_options(cfg, train_cfg) -> dict:
+    """``actionbind eval`` of a grid-world or Atari run with the options ``cfg`` (an ``EvalConfig``; the data
+    default to the run's one eval dataset, the dedup to the run's own)."""
+    if not cfg.data and len(train_cfg.eval_data) > 1:
+        raise ActionbindError(f"the run {cfg.run} names {len(train_cfg.eval_data)} eval datasets: pass one with --data")
+    data = cfg.data or (train_cfg.eval_data[0] if train_cfg.eval_data else "")
+    if not data:
+        raise ActionbindError(f"no eval dataset: pass --data (the run {cfg.run} names none)")
+    dedup = train_cfg.eval_dedup if cfg.dedup == "run" else cfg.dedup
+    return evaluate(cfg.run, data, horizons=cfg.horizons, ks=cfg.ks, dedup=dedup, ties=cfg.ties,
+                    negatives=cfg.negatives, correlation=cfg.correlation, batch=cfg.batch, device=cfg.device,
+                    precision=cfg.precision, embeddings=cfg.embeddings or None, unseen_in=cfg.unseen_in or None,
+                    weights=cfg.weights, save=cfg.save)
+
+
 @dataclass(frozen=True)
 class TrackedObjects:
     """The ground truth of the binding analysis, read from an eval dataset (never given to a model)."""

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from actionbind.progress import progress_iter
 
+from actionbind.config import FWMConfig
 from actionbind.data.checks import check_data
 from actionbind.data.pickplace.datasets import PickPlaceStates, action_vectors
 from actionbind.data.pickplace.negatives import CM, demo_arrays, demo_negatives
@@ -127,7 +128,7 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
     run_dir = Path(run_dir)
     dev = resolve_device(device)
     model, cfg = runs.load_model(run_dir, weights, device=str(dev))
-    if cfg.model.kind != "fwm":
+    if not isinstance(cfg.model, FWMConfig):
         raise ActionbindError(f"{run_dir}: a {cfg.model.kind} run; evaluate_fwm needs a factored (fwm) run")
     bit = cfg.model.action_type_bit
     if not data:
@@ -238,6 +239,28 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
         runs.atomic_write_text(run_dir / "eval.json", json.dumps(results, indent=2))
         runs.append_jsonl(run_dir / "metrics.jsonl", {"eval": results})
     return results
+
+
+def evaluate_training_run(run_dir: str | Path, cfg, save: bool = True) -> dict:
+    """The end-of-training evaluation of a factored run (TrainConfig ``cfg``) on all its demo files at once (Fig.
+    1 pools the zero-shot tasks), with the paper's defaults."""
+    # the simulator replays of the ranking's negatives run in one process per core this job was given
+    return evaluate_fwm(run_dir, cfg.eval_data, device=cfg.device, workers=max(1, torch.get_num_threads()),
+                        save=save, progress=save)
+
+
+def evaluate_options(cfg, train_cfg) -> dict:
+    """``actionbind eval`` of a factored run with the options ``cfg`` (an ``FWMEvalConfig``; the demo files
+    default to the run's eval data)."""
+    data = cfg.data or train_cfg.eval_data
+    if not data:
+        raise ActionbindError(f"no demo files: pass --data DEMOS.h5 [...] (the run {cfg.run} names none)")
+    return evaluate_fwm(cfg.run, data, probe_data=cfg.probe_data, probe_states=cfg.probe_states,
+                        probe_epochs=cfg.probe_epochs, probe_lr=cfg.probe_lr, probe_batch=cfg.probe_batch,
+                        probe_hidden=cfg.probe_hidden, ranking=cfg.ranking, eps_cm=cfg.eps_cm, copies=cfg.copies,
+                        max_tries=cfg.max_tries, simulate=cfg.simulate, attention_demos=cfg.attention_demos,
+                        seed=cfg.seed, weights=cfg.weights, batch=cfg.batch, device=cfg.device,
+                        negatives_cache=cfg.negatives_cache, workers=cfg.workers, save=cfg.save)
 
 
 # -- attention files ---------------------------------------------------------------------------------------

@@ -1,7 +1,8 @@
 """Action bindings: how an action reaches the slots of a world model (Biza et al., 2022, §3-4).
 
 A binding is one class implementing :class:`Binding` (at least :meth:`~Binding.route`), with its fast and its
-reference computation, and an entry in :data:`BINDINGS`:
+reference computation, registered by name in :data:`actionbind.kinds.BINDINGS` with the model kinds it works
+with (``register_binding(MyBinding())``):
 
 * ``copy``: every slot receives the same action vector (the paper's "C-SWM" baseline, §4; FWM's baseline);
 * ``indexed``: slot ``a // 4`` receives ``one_hot(a % 4)`` (the original C-SWM setting; image models only);
@@ -38,7 +39,7 @@ class Binding(ABC):
     do not fit (speed, attention, another training energy), those."""
 
     name: str = ""
-    """The value of ``model.binding`` that selects the binding (its key in :data:`BINDINGS`)."""
+    """The value of ``model.binding`` that selects the binding (:func:`actionbind.kinds.register_binding`)."""
     kinds: tuple[str, ...] = ("cswm", "fwm")
     """The model kinds it works with (``cswm`` image models, ``fwm`` factored models)."""
 
@@ -170,6 +171,3 @@ class Hard(Binding):
             energy = (e0.sum(-1, keepdim=True) - e0 + e1) / K                    # [B, M=K]
         return norm * (alpha * energy).sum(-1)                                   # [B]
 
-
-BINDINGS: dict[str, Binding] = {b.name: b for b in (Copy(), Indexed(), Soft(), Hard())}
-"""The bindings by name: a new binding is one class and one entry here (and its tests)."""

@@ -29,8 +29,8 @@ from torch import nn
 from torch.nn import functional as F
 
 from actionbind.config import FWMConfig
+from actionbind.kinds import get_binding
 from actionbind.models import kernels
-from actionbind.models.bindings import BINDINGS
 from actionbind.models.kernels import edge, factored
 from actionbind.models.layers import full_precision, init_conv_xavier, mlp1
 from actionbind.precision import compute_dtype
@@ -172,13 +172,11 @@ class FactoredWorldModel(nn.Module):
         cfg: the factored model's settings (L, Dz, K, widths, binding).
     """
 
-    has_compiled_kernels = True
-
     def __init__(self, cfg: FWMConfig):
         super().__init__()
         self.cfg = cfg
         Dz, Da, K = cfg.embed_dim, cfg.action_dim, cfg.num_slots
-        self.binding = BINDINGS[cfg.binding]
+        self.binding = get_binding(cfg.binding, cfg.kind)
         self.encoder = ObjectEncoder(cfg.in_channels, Dz, cfg.hidden)
         self.attention = self.binding.attention(cfg)
         node_action = self.binding.gnn_action_dim(cfg)

@@ -12,8 +12,8 @@ import torch
 from torch import nn
 
 from actionbind.config import ModelConfig
+from actionbind.kinds import get_binding
 from actionbind.models import kernels
-from actionbind.models.bindings import BINDINGS
 from actionbind.models.encoders import Encoder
 from actionbind.models.gnn import TransitionGNN
 from actionbind.models.layers import init_conv_xavier
@@ -26,13 +26,11 @@ class WorldModel(nn.Module):
         cfg: the model settings (encoder kind, K, D, action size, widths, binding).
     """
 
-    has_compiled_kernels = True
-
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         self.cfg = cfg
         K, D = cfg.num_slots, cfg.embed_dim
-        self.binding = BINDINGS[cfg.binding]
+        self.binding = get_binding(cfg.binding, cfg.kind)
         self.encoder = Encoder(cfg.encoder, cfg.in_channels, cfg.image_size, K, D, cfg.hidden, cfg.cnn_hidden)
         self.gnn = TransitionGNN(D, self.binding.gnn_action_dim(cfg), K, cfg.hidden)
         self.attention = self.binding.attention(cfg)

@@ -10,6 +10,7 @@ from typing import Sequence
 import numpy as np
 
 from actionbind import presets
+from actionbind.kinds import spec_for
 from actionbind.metrics.binding import TRACKED_R2, tracked_accuracy
 from actionbind.presets import PAPER_FIG1
 
@@ -313,9 +314,6 @@ def binding_lines(result: dict) -> list[str]:
 
 
 def format_result(name: str, result: dict, preset: str, kind: str) -> str:
-    """The printed summary of an evaluation of a run of model ``kind``."""
-    return FORMATS[kind](name, result, preset)
-
-
-FORMATS = {"cswm": format_eval, "fwm": format_fwm}
-"""Model kind -> the plain-text summary of its evaluation."""
+    """The printed summary of an evaluation of a run of model ``kind`` (its spec's ``format_result``:
+    :func:`format_eval`, :func:`format_fwm`)."""
+    return spec_for(kind).load("format_result")(name, result, preset)

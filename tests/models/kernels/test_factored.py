@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from actionbind.config import FWMConfig
+from actionbind.kinds import spec_for
 from actionbind.models import kernels
 from actionbind.models.fwm import FactoredWorldModel, GNNLayer
 from actionbind.models.kernels import factored
@@ -117,6 +118,6 @@ def test_small_batches_and_inference_stay_eager(monkeypatch):
 
 def test_kernels_engage_at_training_batches():
     m = FactoredWorldModel(FWMConfig())                           # K = 6: 30 edges a sample
-    assert m.has_compiled_kernels
+    assert spec_for("fwm").compiled_kernels
     assert m.kernels_engage(256) and not m.kernels_engage(32)
     assert not FactoredWorldModel(FWMConfig(num_slots=1)).kernels_engage(4096)
