@@ -93,7 +93,7 @@ def test_interrupted_training_is_resumable(tmp_path, tiny_run_args):
     out = finish(p, err)
     assert p.returncode == 143, out
     assert "actionbind train --resume runs/r" in out
-    assert (tmp_path / "runs/r/trainer_state.pt").exists() and not (tmp_path / "runs/r/.lock").exists()
+    assert (tmp_path / "runs/r/checkpoint/LATEST").exists() and not (tmp_path / "runs/r/.lock").exists()
 
 
 def test_interrupted_training_before_its_first_epoch_leaves_no_folder(tmp_path, tiny_run_args):
