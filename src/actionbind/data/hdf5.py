@@ -81,7 +81,14 @@ class _WriteSink:
         return self._raw.read(size)
 
     def readinto(self, buf) -> int:
-        return self._raw.readinto(buf)          # a short read (of dropped writes) is zero-filled by h5py
+        # h5py ignores the count, so a short read would leave stale bytes in HDF5's buffer: read what the file
+        # holds and zero the rest, as HDF5's own sec2 driver does past the end of a file (or of dropped writes)
+        view = memoryview(buf).cast("B")
+        done = 0
+        while done < len(view) and (n := self._raw.readinto(view[done:])):
+            done += n
+        view[done:] = bytes(len(view) - done)
+        return len(view)
 
     def write(self, buf) -> int:
         view = memoryview(buf).cast("B")
