@@ -84,6 +84,8 @@ def cmd_collect(args: list[str]) -> int:
 def cmd_train(args: list[str]) -> int:
     from actionbind import presets
     from actionbind.config import TrainConfig
+    from actionbind.precision import tune_cpu_allocator_for
+    from actionbind.runs import load_config
     from actionbind.train import train
 
     if args[:1] == ["--resume"]:
@@ -92,16 +94,17 @@ def cmd_train(args: list[str]) -> int:
         if len(args) > 2:
             raise UsageError(f"usage: actionbind train --resume RUN_DIR (a resumed run keeps its config.json; "
                              f"{' '.join(args[2:])!r} cannot change it)")
+        tune_cpu_allocator_for(load_config(args[1])[0].device)  # what train() reads first: the same errors
         run_dir = train(None, resume=args[1])  # type: ignore[arg-type]
     else:
         name, rest = _split_preset("train", args, presets.TRAIN)
         default = presets.get(presets.TRAIN, name, "train")
         cfg = _tyro(TrainConfig, default, rest, f"actionbind train {name}", presets.TRAIN[name][0])
+        tune_cpu_allocator_for(cfg.device)
         run_dir = train(cfg, preset=name)
     print(f"run folder: {run_dir}")
     from actionbind.evaluate import evaluate_run
     from actionbind.report.tables import format_result
-    from actionbind.runs import load_config
 
     cfg, preset = load_config(run_dir)
     result = evaluate_run(run_dir)
@@ -111,7 +114,9 @@ def cmd_train(args: list[str]) -> int:
 
 
 def cmd_eval(args: list[str]) -> int:
-    from actionbind.evaluate import EVAL_CONFIGS, evaluate_config
+    from actionbind.evaluate import eval_config_class, evaluate_config
+    from actionbind.kinds import DEFAULT_KIND
+    from actionbind.precision import tune_cpu_allocator_for
     from actionbind.report.tables import format_result
     from actionbind.runs import load_config
 
@@ -123,18 +128,20 @@ def cmd_eval(args: list[str]) -> int:
         args = [str(zoo.find(args[1])), *args[2:]]
     if not args or args[0].startswith("-"):
         if any(a in ("-h", "--help") for a in args):
-            _tyro(EVAL_CONFIGS["cswm"], EVAL_CONFIGS["cswm"](), args, "actionbind eval RUN")
+            cls = eval_config_class(DEFAULT_KIND)
+            _tyro(cls, cls(), args, "actionbind eval RUN")
         raise UsageError("usage: actionbind eval RUN_DIR | MODEL.safetensors | --pretrained ROW [--data EVAL.h5 ...] "
                          "(--help after the run lists the options of its kind of run)")
     run, args = args[0], args[1:]
     train_cfg, preset = load_config(run)
     kind = train_cfg.model.kind
-    cls = EVAL_CONFIGS[kind]
+    cls = eval_config_class(kind)
     from actionbind.runs import is_entry
 
     cfg = _tyro(cls, cls(run=run, save=not is_entry(run)), args, f"actionbind eval RUN ({kind} run)")
     if cfg.save and is_entry(run):
         raise UsageError(f"{run} is a model file, not a run folder: evaluate it with --no-save (and --json FILE)")
+    tune_cpu_allocator_for(cfg.device)
     result = evaluate_config(cfg)
     if cfg.json:
         from actionbind.runs import atomic_write_text
@@ -150,8 +157,10 @@ def cmd_eval(args: list[str]) -> int:
 
 def cmd_bench(args: list[str]) -> int:
     from actionbind.bench import BenchConfig, run_bench
+    from actionbind.precision import tune_cpu_allocator_for
 
     cfg = _tyro(BenchConfig, BenchConfig(), args, "actionbind bench")
+    tune_cpu_allocator_for(None)  # the benchmark records the allocator beside its timings, on any device
     run_bench(cfg)
     return 0
 
@@ -275,8 +284,10 @@ def cmd_report(args: list[str]) -> int:
 
 def cmd_demo(args: list[str]) -> int:
     from actionbind.demo import DemoConfig, run_demo
+    from actionbind.precision import tune_cpu_allocator_for
 
     cfg = _tyro(DemoConfig, DemoConfig(), args, "actionbind demo")
+    tune_cpu_allocator_for("auto")  # the device of the demo's presets and evaluations
     run_demo(cfg)
     return 0
 

@@ -26,7 +26,7 @@ from actionbind.metrics.binding import assign_slots, binding_accuracy, slot_obje
 from actionbind.metrics.correlation import slot_correlation
 from actionbind.metrics.ranking import duplicate_pairs, positive_ranks, ranking_metrics
 from actionbind.models.world_model import WorldModel
-from actionbind.precision import autocast, resolve_device, resolve_precision, tune_cpu_allocator
+from actionbind.precision import autocast, resolve_device, resolve_precision
 from actionbind import interrupt, runs
 from actionbind.progress import progress_bar
 
@@ -93,8 +93,6 @@ def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlatio
     t0, c0 = time.perf_counter(), runs.cpu_seconds()
     dev = resolve_device(device)
     prec = resolve_precision(precision, dev)
-    if dev.type == "cpu":
-        tune_cpu_allocator()
     if embeddings:
         from actionbind.data import check_output
 
@@ -164,6 +162,31 @@ def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlatio
         runs.atomic_write_text(Path(run_dir) / "eval.json", json.dumps(results, indent=2))
         runs.append_jsonl(Path(run_dir) / "metrics.jsonl", {"eval": results})
     return results
+
+
+def evaluate_training_run(run_dir: str | Path, cfg, save: bool = True) -> dict:
+    """The end-of-training evaluation of a grid-world or Atari run (TrainConfig ``cfg``) on its one eval dataset,
+    with the run's dedup and, with ``eval_unseen``, the scores of the queries its train data does not hold."""
+    if len(cfg.eval_data) != 1:
+        raise ActionbindError(f"run {run_dir}: a {cfg.env or 'grid-world'} evaluation takes one eval dataset, "
+                              f"the config names {len(cfg.eval_data)}")
+    return evaluate(run_dir, cfg.eval_data[0], dedup=cfg.eval_dedup, device=cfg.device,
+                    unseen_in=cfg.train_data if cfg.eval_unseen else None, save=save, progress=save)
+
+
+def evaluate_options(cfg, train_cfg) -> dict:
+    """``actionbind eval`` of a grid-world or Atari run with the options ``cfg`` (an ``EvalConfig``; the data
+    default to the run's one eval dataset, the dedup to the run's own)."""
+    if not cfg.data and len(train_cfg.eval_data) > 1:
+        raise ActionbindError(f"the run {cfg.run} names {len(train_cfg.eval_data)} eval datasets: pass one with --data")
+    data = cfg.data or (train_cfg.eval_data[0] if train_cfg.eval_data else "")
+    if not data:
+        raise ActionbindError(f"no eval dataset: pass --data (the run {cfg.run} names none)")
+    dedup = train_cfg.eval_dedup if cfg.dedup == "run" else cfg.dedup
+    return evaluate(cfg.run, data, horizons=cfg.horizons, ks=cfg.ks, dedup=dedup, ties=cfg.ties,
+                    negatives=cfg.negatives, correlation=cfg.correlation, batch=cfg.batch, device=cfg.device,
+                    precision=cfg.precision, embeddings=cfg.embeddings or None, unseen_in=cfg.unseen_in or None,
+                    weights=cfg.weights, save=cfg.save)
 
 
 @dataclass(frozen=True)
