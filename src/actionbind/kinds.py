@@ -54,7 +54,8 @@ class ModelSpec:
     """Entry point opening a data file of the kind read-only after checking its format: ``f(path) -> h5py.File``."""
     check_data: str
     """Entry point of the kind's checks of a data file against a training config (from the file's attributes
-    and dataset shapes): ``f(cfg, what, info, role, horizon)`` raises a one-line error."""
+    and dataset shapes, or its data read through ``info["path"]``): ``f(cfg, what, info, role, horizon)`` raises a
+    one-line error."""
     evaluate_run: str
     """Entry point of the end-of-training evaluation on the config's eval data: ``f(run_dir, train_cfg, save)``."""
     eval_config: str

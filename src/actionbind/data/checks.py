@@ -25,13 +25,13 @@ def env_family(env_id: str) -> str:
 
 
 def describe(path: str | Path, kind: str) -> dict[str, Any]:
-    """Attributes and dataset shapes of a data file of model ``kind`` (cswm: episodes, fwm: pick and place),
-    opened by the kind's spec (``open_data``)."""
+    """Path, attributes and dataset shapes of a data file of model ``kind`` (cswm: episodes, fwm: pick and place),
+    opened by the kind's spec (``open_data``); a kind's checks that read data open the file by its path."""
     from actionbind.data.hdf5 import decode_attr
     from actionbind.kinds import spec_for
 
     with spec_for(kind).load("open_data")(path) as f:
-        return {"attrs": {k: decode_attr(v) for k, v in f.attrs.items()},
+        return {"path": str(path), "attrs": {k: decode_attr(v) for k, v in f.attrs.items()},
                 "shapes": {k: tuple(f[k].shape) for k in f.keys()}}
 
 
@@ -129,7 +129,7 @@ def check_episodes(cfg: Any, what: str, info: dict[str, Any], role: str, horizon
                                   "store (use --action-encoding onehot)")
     elif n_actions != m.action_dim:
         raise ActionbindError(f"{what}: {n_actions} discrete actions but --model.action-dim is {m.action_dim}")
-    _check_actions(path, what, n_actions)
+    _check_actions(info["path"], what, n_actions)
     if role == "eval":
         if steps < horizon:
             raise ActionbindError(f"{what}: episodes have {steps} steps, the evaluation rolls out {horizon}")
