@@ -25,14 +25,14 @@ def env_family(env_id: str) -> str:
 
 
 def describe(path: str | Path, kind: str) -> dict[str, Any]:
-    """Attributes and dataset shapes of a data file of model ``kind`` (cswm: episodes, fwm: pick and place),
-    opened by the kind's spec (``open_data``), and its ``path``."""
+    """Path, attributes and dataset shapes of a data file of model ``kind`` (cswm: episodes, fwm: pick and place),
+    opened by the kind's spec (``open_data``); a kind's checks that read data open the file by its path."""
     from actionbind.data.hdf5 import decode_attr
     from actionbind.kinds import spec_for
 
     with spec_for(kind).load("open_data")(path) as f:
-        return {"attrs": {k: decode_attr(v) for k, v in f.attrs.items()},
-                "shapes": {k: tuple(f[k].shape) for k in f.keys()}, "path": str(path)}
+        return {"path": str(path), "attrs": {k: decode_attr(v) for k, v in f.attrs.items()},
+                "shapes": {k: tuple(f[k].shape) for k in f.keys()}}
 
 
 HELD_OUT = {"split": ("valid", "test", "eval"), "kind": ("demos",)}
