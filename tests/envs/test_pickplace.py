@@ -307,6 +307,28 @@ def test_held_cube_uses_the_in_hand_views(env):
 
 
 @needs_pybullet
+def test_the_captured_state_redraws_the_observation(env):
+    """Observations are drawn from env.last_state (float32, in a render-only scene), so a stored state redraws
+    them bit for bit: here one with a held cube, whose in-hand views follow the arm and fingers."""
+    from actionbind.envs.pickplace.simstate import ORN_GRID, SimState, StateRenderer
+
+    _, info = env.reset(seed=5)
+    _, _, _, _, info = env.step(info["positions"][0, :2])
+    state, seen = env.last_state, env.last_observation
+    assert state.held_cube == 0 and state.cube_pos.dtype == np.float32 and state.arm.dtype == np.float32
+    np.testing.assert_array_equal(state.cube_pos, info["positions"].astype(np.float32))   # the stored positions
+    assert np.all(state.cube_orn / np.float32(ORN_GRID) == np.round(state.cube_orn / np.float32(ORN_GRID)))
+    stored = SimState.from_arrays({k: v[None] for k, v in state.arrays().items()}, 0)    # one row of a shard
+    renderer = StateRenderer(env.config)
+    try:
+        again = renderer.observe(stored)
+    finally:
+        renderer.close()
+    for k in ("crops", "boxes", "held", "fallback", "views", "segs", "inhand"):
+        np.testing.assert_array_equal(getattr(again, k), getattr(seen, k), err_msg=k)
+
+
+@needs_pybullet
 def test_cube_outside_the_workspace_ends_the_episode(env):
     xy = np.array([[0.40, -0.10], [0.50, -0.10], [0.60, -0.10], [0.40, 0.10], [0.50, 0.10], [0.72, 0.10]])
     _, info = env.reset(options={"spawn": xy})

@@ -40,6 +40,10 @@ more than 2 cm; ``info["invalid"]``); truncated after ``config.max_actions`` (20
 ``action_type`` ("pick" or "place"), ``cube`` (the cube grasped or released, -1 for a failed grasp) and
 ``step`` (actions so far).
 
+``env.last_state`` is the :class:`~actionbind.envs.pickplace.simstate.SimState` (cube poses, arm and finger
+joints, held cube) the last observation was drawn from, ``env.last_observation`` that observation with its full
+images; the state redraws the observation bit for bit (:class:`~actionbind.envs.pickplace.simstate.StateRenderer`).
+
 ## Version History
 - v0: first release.
 """
@@ -55,8 +59,9 @@ from gymnasium import spaces
 
 from actionbind.envs.pickplace import config as C
 from actionbind.envs.pickplace import primitives
-from actionbind.envs.pickplace.observe import Observation, observe
+from actionbind.envs.pickplace.observe import Observation
 from actionbind.envs.pickplace.scene import Scene
+from actionbind.envs.pickplace.simstate import SimState, StateRenderer, capture
 from actionbind.envs.pickplace.tasks import check_task, goal_reached
 from actionbind.errors import ActionbindError
 
@@ -109,13 +114,18 @@ class PickPlaceEnv(gym.Env):
         self.action_space = spaces.Box(ACTION_LOW.astype(np.float32), ACTION_HIGH.astype(np.float32),
                                        dtype=np.float32)
         self.scene = Scene(self.config)
+        # Observations are drawn from the captured state in a second, render-only scene, never from the physics
+        # scene: so a stored state redraws the same pixels (simstate.py says why).
+        self.renderer = StateRenderer(self.config)
         self.steps = 0
         self.actions_taken = 0           # primitives over the env's lifetime (collection statistics)
         self.last_observation: Observation | None = None
+        self.last_state: SimState | None = None
 
     def _observe(self) -> tuple[dict, dict]:
-        obs = observe(self.scene, self.config)
-        self.last_observation = obs
+        state = capture(self.scene)
+        obs = self.renderer.observe(state)
+        self.last_state, self.last_observation = state, obs
         fallbacks = int(obs.fallback.sum())
         positions, held = self.scene.cube_positions(), self.scene.held_mask()
         info = {"positions": positions, "held": held, "success": goal_reached(self.task, positions, held),
@@ -175,3 +185,6 @@ class PickPlaceEnv(gym.Env):
         if getattr(self, "scene", None) is not None:
             self.scene.close()
             self.scene = None
+        if getattr(self, "renderer", None) is not None:
+            self.renderer.close()
+            self.renderer = None
