@@ -377,6 +377,12 @@ class PickPlaceCollectConfig:
     """Output HDF5 file; finished chunks live in <out>.parts/ until the merge, so a rerun resumes."""
     workers: int = 1
     """Worker processes, each with its own PyBullet client (results do not depend on it)."""
+    states: str = ""
+    """Folder of the state shards (empty: <out>.states/): the simulator state of every stored state, one shard
+    per chunk, kept after the merge; a chunk whose shard is there is drawn from it, not simulated."""
+    from_states: bool = False
+    """Rebuild out from the shards in --states without simulating (rendering only: minutes for 200k
+    transitions); a missing or damaged shard is an error. The datasets equal the collection's."""
 
     def __post_init__(self):
         choice(self, "kind", ("train", "demos"))
@@ -384,6 +390,7 @@ class PickPlaceCollectConfig:
         positive(self, "transitions", "episodes", "workers")
         non_negative(self, "seed")
         file_name(self, "out", "dataset file")
+        file_name(self, "states", "folder", required=False)
 
 
 @dataclass(frozen=True)

@@ -53,9 +53,10 @@ def _collect(cfg: Any) -> dict:
     if isinstance(cfg, PickPlaceCollectConfig):
         from actionbind.data.pickplace.collect import collect_pickplace_demos, collect_pickplace_train
 
+        states = {"states": cfg.states or None, "from_states": cfg.from_states}
         if cfg.kind == "train":
-            return collect_pickplace_train(cfg.out, cfg.transitions, cfg.seed, workers=cfg.workers)
-        return collect_pickplace_demos(cfg.task, cfg.out, cfg.episodes, cfg.seed, workers=cfg.workers)
+            return collect_pickplace_train(cfg.out, cfg.transitions, cfg.seed, workers=cfg.workers, **states)
+        return collect_pickplace_demos(cfg.task, cfg.out, cfg.episodes, cfg.seed, workers=cfg.workers, **states)
     from actionbind.data.collect import collect_gridworld
 
     return collect_gridworld(cfg.env_id, cfg.out, cfg.episodes, cfg.seed, legacy=cfg.legacy,

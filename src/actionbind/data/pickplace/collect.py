@@ -13,7 +13,13 @@ the two kinds never share seeds. Attempts are grouped into chunks of ``chunk_siz
 written as a complete file ``<out>.parts/chunk-NNNNN.h5`` (atomically), and a rerun with the same settings
 skips the chunks it finds. The final file is the merge of the first chunks in index order, so it does not
 depend on the number of workers. The parts folder is removed after a successful merge unless
-``keep_parts``. Workers are spawned processes: a script calling with ``workers > 1`` needs an
+``keep_parts``.
+
+State shards (:mod:`.states`): every chunk also writes the simulator states of its stored states and its cheap
+arrays to ``<states>/chunk-NNNNN.npz`` (before its chunk file, so a chunk file never lacks its shard), and the
+states folder is kept. A chunk whose shard exists is drawn from it instead of simulated, so a rerun after the
+parts or the file are lost costs rendering only; ``from_states`` rebuilds a whole file that way and refuses to
+simulate. Workers are spawned processes: a script calling with ``workers > 1`` needs an
 ``if __name__ == "__main__":`` guard.
 """
 
@@ -38,6 +44,8 @@ from actionbind.envs.pickplace import config as C
 from actionbind.data.pickplace.episodes import _arrays, demo_episode, train_episode
 from actionbind.envs.pickplace.experts import NoisyDataPolicy
 from actionbind.envs.pickplace.tasks import TRAIN_TASK, check_task
+from actionbind.data.pickplace.states import (rebuild_arrays, renderer_for, shard_path, states_folder,
+                                              write_shard)
 from actionbind.data.pickplace.store import (ALL_FIELDS, ENV_ID, EPISODE_FIELDS, FORMAT, FORMAT_VERSION, RNG_SCHEME,
                                              STATE_FIELDS, TRANSITION_FIELDS, PickPlaceData, PickPlaceWriter,
                                              load_pickplace, open_pickplace)
@@ -62,6 +70,8 @@ class _Job:
     config: C.PickPlaceConfig
     policy: NoisyDataPolicy | None     # training only
     parts: str                         # the folder of chunk files
+    states: str = ""                   # the folder of state shards ("": none written or read)
+    rebuild: bool = False              # draw every chunk from its shard; never simulate
 
     def settings(self) -> dict[str, Any]:
         return {"kind": self.kind, "task": self.task, "seed": self.seed, "chunk_size": self.chunk_size,
@@ -86,16 +96,40 @@ def _chunk_path(job: _Job, j: int) -> Path:
 
 
 def run_chunk(job: _Job, j: int, events=None) -> dict[str, Any]:
-    """Play attempts ``j * chunk_size ..`` of ``job`` into their chunk file (or reuse a finished one);
-    ``events`` (a queue) receives the length of every kept episode (0 for a dropped attempt) as it ends."""
+    """Play attempts ``j * chunk_size ..`` of ``job`` into their chunk file (or draw it from its state shard, or
+    reuse a finished one); ``events`` (a queue) receives the length of every kept episode (0 for a dropped
+    attempt) as it ends."""
     path = _chunk_path(job, j)
-    if path.exists():
+    shard = shard_path(job.states, j) if job.states else None
+    settings = json.loads(json.dumps(job.settings()))
+    if path.exists() and (job.rebuild or shard is None or shard.exists()):
         try:
             with open_pickplace(path) as f:
-                if decode_attr(f.attrs["settings"]) == json.loads(json.dumps(job.settings())):
+                if decode_attr(f.attrs["settings"]) == settings:
                     return {**decode_attr(f.attrs["summary"]), "resumed": True}
         except (ActionbindError, KeyError, OSError):
-            pass  # unreadable or foreign: play it again
+            pass  # unreadable or foreign: make it again
+    t0 = time.perf_counter()
+    if shard is not None and (job.rebuild or shard.exists()):
+        arrays, summary = rebuild_arrays(renderer_for(job.config), shard, settings, events)
+        summary = {**summary, "seconds": time.perf_counter() - t0, "resumed": False, "rebuilt": True}
+    else:
+        arrays, summary = _play(job, j, events)
+        if shard is not None:
+            write_shard(shard, arrays, settings, summary)
+    writer = PickPlaceWriter(path, {"kind": job.kind, "task": job.task, "settings": job.settings(),
+                                    "summary": summary})
+    try:
+        writer.append(arrays)
+        writer.close()
+    except BaseException:
+        writer.abort()
+        raise
+    return summary
+
+
+def _play(job: _Job, j: int, events=None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Simulate the attempts of chunk ``j``: its arrays (sim_* included) and summary."""
     env = _env(job)
     t0, steps0 = time.perf_counter(), env.actions_taken
     kept, dropped = [], Counter()
@@ -111,19 +145,10 @@ def run_chunk(job: _Job, j: int, events=None) -> dict[str, Any]:
             kept.append(r)
         if events is not None:
             events.put(0 if isinstance(r, str) else r.length)
-    arrays = _arrays(kept)
     summary = {"chunk": j, "attempts": job.chunk_size, "lengths": [ep.length for ep in kept],
                "dropped": dict(dropped), "seconds": time.perf_counter() - t0,
                "actions_taken": env.actions_taken - steps0, "resumed": False}
-    writer = PickPlaceWriter(path, {"kind": job.kind, "task": job.task, "settings": job.settings(),
-                                    "summary": summary})
-    try:
-        writer.append(arrays)
-        writer.close()
-    except BaseException:
-        writer.abort()
-        raise
-    return summary
+    return _arrays(kept), summary
 
 
 def _chunks(job: _Job, workers: int, events=None):
@@ -248,7 +273,8 @@ def _collect(job: _Job, out_path: str | os.PathLike, target: int, workers: int, 
     writer = PickPlaceWriter(out_path, {"kind": job.kind, "task": job.task, "seed": job.seed,
                                         "settings": job.settings(), "config": job.config.describe(),
                                         "policy": job.settings()["policy"], "chunk_size": job.chunk_size,
-                                        "rng": RNG_SCHEME, "protocol": "docs/protocol.md §P5, §P7"})
+                                        "rng": RNG_SCHEME, "protocol": "docs/protocol.md §P5, §P7",
+                                        "states_folder": job.states})
     remaining = target
     fallback_boxes = visible_boxes = picks = failed = 0
     try:
@@ -287,7 +313,8 @@ def _collect(job: _Job, out_path: str | os.PathLike, target: int, workers: int, 
             "mean_episode_length": n_tr / max(n_ep, 1), "invalid_episodes": int(writer.read("invalid").sum()),
             "failed_grasps": failed, "picks": picks, "fallback_boxes": fallback_boxes,
             "fallback_fraction": fallback_boxes / max(visible_boxes, 1),
-            "chunks": len(used), "resumed_chunks": len(used) - len(fresh), "workers": int(workers),
+            "chunks": len(used), "resumed_chunks": len(used) - len(fresh),
+            "rebuilt_chunks": sum(1 for s in fresh if s.get("rebuilt")), "workers": int(workers),
             "seconds": collect_s,
             "seconds_per_action": sum(s["seconds"] for s in fresh) / max(fresh_actions, 1),
             "transitions_per_s": sum(sum(s["lengths"]) for s in fresh) / collect_s if fresh else 0.0,
@@ -310,7 +337,8 @@ def _collect(job: _Job, out_path: str | os.PathLike, target: int, workers: int, 
 def collect_pickplace_train(out_path: str | os.PathLike, transitions: int = 200_000, seed: int = 0,
                             workers: int = 1, *, policy: NoisyDataPolicy | None = None,
                             config: C.PickPlaceConfig | None = None, chunk_size: int = CHUNK_SIZE["train"],
-                            progress: bool = True, keep_parts: bool = False) -> dict[str, Any]:
+                            progress: bool = True, keep_parts: bool = False,
+                            states: str | os.PathLike | None = None, from_states: bool = False) -> dict[str, Any]:
     """Collect the tower-of-4 training set (protocol §P7): ``transitions`` noisy-expert transitions.
 
     Args:
@@ -324,19 +352,24 @@ def collect_pickplace_train(out_path: str | os.PathLike, transitions: int = 200_
             core); the data does not depend on it.
         progress: report progress (a bar on a terminal).
         keep_parts: keep the chunk files after the merge.
+        states: the folder of the state shards, written as chunks finish and kept (default ``<out_path>.states``;
+            "" writes none); a chunk whose shard is there is drawn from it, not simulated.
+        from_states: rebuild the file from the shards in ``states`` without simulating (a missing or damaged
+            shard is an error naming it); the datasets equal those of the collection that wrote the shards.
 
     Returns:
         The statistics also stored as attributes: ``attempts``, ``episodes``, ``transitions``, ``dropped``
         (by reason), ``success_fraction`` (episodes reaching the tower), ``mean_episode_length``,
         ``failed_grasps``, ``fallback_boxes``, ``fallback_fraction``, ``seconds``, ``seconds_per_action``
-        (per worker), ``transitions_per_s`` (this run) and ``path``.
+        (per worker), ``transitions_per_s`` (this run), ``rebuilt_chunks`` (drawn from their shards) and ``path``.
     """
     if int(transitions) < 1:
         raise ActionbindError(f"transitions must be >= 1, got {transitions}")
     if int(chunk_size) < 1:
         raise ActionbindError(f"chunk_size must be >= 1, got {chunk_size}")
     job = _Job("train", TRAIN_TASK, int(seed), int(chunk_size), config or C.PickPlaceConfig(),
-               policy or NoisyDataPolicy(), str(Path(str(out_path) + ".parts")))
+               policy or NoisyDataPolicy(), str(Path(str(out_path) + ".parts")),
+               *states_folder(out_path, states, from_states))
     return _collect(job, out_path, int(transitions), workers, progress, keep_parts,
                     max_attempts=int(transitions) + 1000)
 
@@ -344,13 +377,15 @@ def collect_pickplace_train(out_path: str | os.PathLike, transitions: int = 200_
 def collect_pickplace_demos(task: str, out_path: str | os.PathLike, episodes: int = 100, seed: int = 1,
                             workers: int = 1, *, config: C.PickPlaceConfig | None = None,
                             chunk_size: int = CHUNK_SIZE["demos"], progress: bool = True,
-                            keep_parts: bool = False, max_attempts: int | None = None) -> dict[str, Any]:
+                            keep_parts: bool = False, max_attempts: int | None = None,
+                            states: str | os.PathLike | None = None, from_states: bool = False) -> dict[str, Any]:
     """Collect ``episodes`` successful noiseless expert demos of ``task`` (protocol §P7 evaluation data).
 
     Failed demos and starts without a plan (row tasks blocked both ways) are skipped; their counts are in
-    ``dropped`` and ``plan_success_fraction`` is the expert's success over the attempts with a plan. Seeds come from a stream of their own per task, disjoint from the training stream. Same
-    arguments and return value as :func:`collect_pickplace_train`; ``max_attempts`` (default
-    ``5 * episodes + 50``) stops a collection whose expert keeps failing.
+    ``dropped`` and ``plan_success_fraction`` is the expert's success over the attempts with a plan. Seeds come
+    from a stream of their own per task, disjoint from the training stream. Same arguments and return value as
+    :func:`collect_pickplace_train`; ``max_attempts`` (default ``5 * episodes + 50``) stops a collection whose
+    expert keeps failing.
     """
     check_task(task)
     if int(episodes) < 1:
@@ -358,6 +393,6 @@ def collect_pickplace_demos(task: str, out_path: str | os.PathLike, episodes: in
     if int(chunk_size) < 1:
         raise ActionbindError(f"chunk_size must be >= 1, got {chunk_size}")
     job = _Job("demos", task, int(seed), int(chunk_size), config or C.PickPlaceConfig(), None,
-               str(Path(str(out_path) + ".parts")))
+               str(Path(str(out_path) + ".parts")), *states_folder(out_path, states, from_states))
     return _collect(job, out_path, int(episodes), workers, progress, keep_parts,
                     max_attempts=int(max_attempts) if max_attempts else 5 * int(episodes) + 50)

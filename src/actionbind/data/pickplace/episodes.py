@@ -10,6 +10,7 @@ import numpy as np
 
 from actionbind.data.pickplace.store import ALL_FIELDS, STATE_FIELDS
 from actionbind.envs.pickplace.experts import NoisyDataPolicy, PlanExpert
+from actionbind.envs.pickplace.simstate import SIM_FIELDS
 from actionbind.envs.pickplace.tasks import TASKS, zero_shot_goals
 
 
@@ -18,6 +19,8 @@ class EpisodeRecord:
     """One stored episode: T actions and T + 1 states."""
 
     states: dict[str, list] = field(default_factory=lambda: {k: [] for k in STATE_FIELDS})
+    sim: dict[str, list] = field(default_factory=lambda: {k: [] for k in SIM_FIELDS})
+    """The simulator state of every stored state (:class:`~actionbind.envs.pickplace.simstate.SimState` rows)."""
     actions: list = field(default_factory=list)
     action_type: list = field(default_factory=list)
     cube: list = field(default_factory=list)
@@ -34,6 +37,8 @@ class EpisodeRecord:
         for k, v in (("crops", obs.crops), ("boxes", obs.boxes), ("held", obs.held),
                      ("positions", info["positions"]), ("fallback", obs.fallback)):
             self.states[k].append(v)
+        for k, v in env.last_state.arrays().items():
+            self.sim[k].append(v)
 
     def add_action(self, info: dict, from_expert: bool) -> None:
         self.actions.append(info["action"])
@@ -45,6 +50,8 @@ class EpisodeRecord:
         """Forget the last transition and its state (an invalid episode's final action)."""
         for k in STATE_FIELDS:
             self.states[k].pop()
+        for k in SIM_FIELDS:
+            self.sim[k].pop()
         for lst in (self.actions, self.action_type, self.cube, self.expert):
             lst.pop()
 
@@ -110,12 +117,16 @@ def demo_episode(env, task: str, seed: int, attempt: int) -> EpisodeRecord | str
 # -- files -----------------------------------------------------------------------------------------------
 
 def _arrays(episodes: list[EpisodeRecord], first_episode: int = 0, first_state: int = 0) -> dict[str, np.ndarray]:
-    """Stack records into the file layout, indices offset by the given episode and state counts."""
+    """Stack records into the file layout, indices offset by the given episode and state counts; the simulator
+    states come along as ``sim_<name>`` [S, ...] (:data:`SIM_FIELDS`; the dataset writer ignores them)."""
     out: dict[str, list] = {k: [] for k in ALL_FIELDS}
+    sim: dict[str, list] = {k: [] for k in SIM_FIELDS}
     s = first_state
     for i, ep in enumerate(episodes):
         for k in STATE_FIELDS:
             out[k].extend(ep.states[k])
+        for k in SIM_FIELDS:
+            sim[k].extend(ep.sim[k])
         T = ep.length
         out["actions"].extend(ep.actions)
         for k in ("action_type", "cube", "expert"):
@@ -128,6 +139,9 @@ def _arrays(episodes: list[EpisodeRecord], first_episode: int = 0, first_state: 
                      ("truncated", False)):
             out[k].append(v)
         s += T + 1
-    return {k: np.asarray(v, dtype=ALL_FIELDS[k][1]).reshape((-1, *ALL_FIELDS[k][0])) for k, v in out.items()}
+    arrays = {k: np.asarray(v, dtype=ALL_FIELDS[k][1]).reshape((-1, *ALL_FIELDS[k][0])) for k, v in out.items()}
+    arrays.update({f"sim_{k}": np.asarray(v, dtype=SIM_FIELDS[k][1]).reshape((-1, *SIM_FIELDS[k][0]))
+                   for k, v in sim.items()})
+    return arrays
 
 
