@@ -147,6 +147,19 @@ def test_pickplace_collect_cli(tmp_path):
     from actionbind.data.pickplace.collect import load_pickplace
     data = load_pickplace(tmp_path / "data/d.h5")
     assert data.num_episodes == 1 and data["success"].all() and data.num_transitions == 6
+    # the preset keeps its state shards; --from-states redraws the same datasets from them without simulating
+    from actionbind.data.hdf5 import content_digest
+
+    assert (tmp_path / "states/pickplace-demos-three-towers/chunk-00000.npz").is_file()
+    digest = content_digest(tmp_path / "data/d.h5")
+    (tmp_path / "data/d.h5").unlink()
+    p = run("collect", "pickplace-demos-three-towers", "--episodes", "1", "--out", "data/d.h5", "--from-states",
+            cwd=tmp_path)
+    stats = json.loads(p.stdout[p.stdout.index("{"):])
+    assert stats["rebuilt_chunks"] == stats["chunks"] == 1 and content_digest(tmp_path / "data/d.h5") == digest
+    p = run("collect", "pickplace-demos-three-towers", "--out", "data/e.h5", "--states", "nope", "--from-states",
+            cwd=tmp_path, ok=False)
+    assert p.returncode == 1 and "states folder 'nope' does not exist" in p.stderr
 
 
 def test_python_dash_m_runs_the_cli():

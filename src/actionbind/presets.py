@@ -18,6 +18,12 @@ ZERO_SHOT_TASKS = ("wall", "stairs", "two-towers", "three-towers")
 """The pick-and-place tasks of Fig. 1's zero-shot evaluation (the envs' own tuple, kept here so that the presets
 import no simulator code; a test checks they agree)."""
 
+PICKPLACE_STATES = {"train": "states/pickplace-train",
+                    **{t: f"states/pickplace-demos-{t}" for t in ("tower", *ZERO_SHOT_TASKS)}}
+"""Where the pick-and-place presets keep their state shards (docs/protocol.md §P7): in the repository, so a new
+host rebuilds the files (`collect PRESET --from-states`) instead of simulating them. The small training set is
+the first 10k transitions of the 200k one (same seed and chunks), so both share one folder."""
+
 COLLECT: dict[str, tuple[str, CollectConfig | AtariCollectConfig]] = {
     "shapes-train": ("2D Shapes train set of Table 1: 1000 x 100 steps, seed 1",
                      CollectConfig("actionbind/ShapesTrain-v0", 1000, 1, "data/shapes-train.h5")),
@@ -36,13 +42,14 @@ COLLECT: dict[str, tuple[str, CollectConfig | AtariCollectConfig]] = {
     "spaceinvaders": ("Atari Space Invaders of Table 1: warm-started splits 10000/1000/1000, seeds 1/2/3",
                       AtariCollectConfig("spaceinvaders")),
     "pickplace-train": ("pick and place (Fig. 1): 200k noisy-expert tower-of-4 transitions, seed 0",
-                        PickPlaceCollectConfig("train", workers=2)),
+                        PickPlaceCollectConfig("train", workers=2, states=PICKPLACE_STATES["train"])),
     "pickplace-train-small": ("pick and place, CPU-sized: 10k training transitions, seed 0",
                               PickPlaceCollectConfig("train", transitions=10_000, out="data/pickplace-train-small.h5",
-                                                     workers=2)),
+                                                     workers=2, states=PICKPLACE_STATES["train"])),
     **{f"pickplace-demos-{t}": (f"pick and place: 100 successful {t} expert demos (zero-shot eval)"
                                 if t != "tower" else "pick and place: 100 successful tower demos (training task)",
-                                PickPlaceCollectConfig("demos", task=t, seed=1, out=f"data/pickplace-demos-{t}.h5"))
+                                PickPlaceCollectConfig("demos", task=t, seed=1, out=f"data/pickplace-demos-{t}.h5",
+                                                       states=PICKPLACE_STATES[t]))
        for t in ("tower", *ZERO_SHOT_TASKS)},
 }
 
