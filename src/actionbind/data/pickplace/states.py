@@ -58,7 +58,7 @@ def shard_path(states: str | os.PathLike, j: int) -> Path:
 
 def write_shard(path: Path, arrays: dict[str, np.ndarray], settings: dict, summary: dict) -> Path:
     """Write the shard of a chunk's ``arrays`` (the collector's, sim_* included) atomically: a crash leaves
-    ``<path>.partial`` at most, never a shard that looks finished."""
+    ``<path>.<pid>.partial`` at most, never a shard that looks finished."""
     meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "settings": settings, "summary": summary,
             "actionbind_version": __version__, "versions": library_versions(),
             "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
