@@ -22,6 +22,7 @@ naming its weights' SHA-256) are still read and resumed; their next commit moves
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -89,9 +90,8 @@ def _torch_bytes(obj: Any) -> bytes:
     return buf.getvalue()
 
 
-def _sha256(path: Path) -> str:
-    import hashlib
-
+def file_sha256(path: str | os.PathLike) -> str:
+    """The SHA-256 of a file's bytes, in hex."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -119,10 +119,10 @@ def save(run_dir: str | os.PathLike, *, last: dict[str, torch.Tensor], best: dic
     final = root / _name(epoch)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=root))
     try:
-        _write_file(tmp / FILES[0], save_bytes(_cpu(last)))
-        _write_file(tmp / FILES[1], save_bytes(_cpu(best)))
-        _write_file(tmp / FILES[2], _torch_bytes(state))
-        files = {n: {"sha256": _sha256(tmp / n), "bytes": (tmp / n).stat().st_size} for n in FILES}
+        files = {}
+        for name, data in zip(FILES, (save_bytes(_cpu(last)), save_bytes(_cpu(best)), _torch_bytes(state))):
+            _write_file(tmp / name, data)
+            files[name] = {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}  # no read-back
         manifest = {"epoch": epoch, "files": files, "record": record}
         _write_file(tmp / MANIFEST, json.dumps(manifest, indent=2).encode())
         os.chmod(tmp, 0o777 & ~_umask())
@@ -201,7 +201,7 @@ def _manifest(folder: Path) -> dict[str, Any]:
         f = folder / name
         if name not in files:
             raise ActionbindError(f"{path}: lists no {name}; refusing to resume from this checkpoint")
-        if not f.exists() or f.stat().st_size != files[name]["bytes"] or _sha256(f) != files[name]["sha256"]:
+        if not f.exists() or f.stat().st_size != files[name]["bytes"] or file_sha256(f) != files[name]["sha256"]:
             raise ActionbindError(f"{f} is missing or is not the file its manifest names (SHA-256 "
                                   f"{files[name]['sha256'][:12]}...): the checkpoint is damaged; refusing to resume")
     manifest["epoch"] = epoch
@@ -254,7 +254,7 @@ def load(run_dir: str | os.PathLike) -> Checkpoint | None:
     last = run_dir / "last.safetensors"
     if not last.exists():
         raise ActionbindError(f"{last} is missing: the run folder's checkpoint is incomplete")
-    if "last_sha256" in state and _sha256(last) != state["last_sha256"]:
+    if "last_sha256" in state and file_sha256(last) != state["last_sha256"]:
         raise ActionbindError(f"{last} is not the weights {legacy} was saved with (a checkpoint cut short, e.g. by a "
                               "full disk): refusing to resume on a mismatched pair")
     return Checkpoint(run_dir, state, _weights(last), _weights(run_dir / "model.safetensors"), None)

@@ -35,6 +35,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from actionbind import __version__, checkpoint
+from actionbind.checkpoint import file_sha256  # noqa: F401 -- part of this module's interface
 from actionbind.config import TrainConfig, to_dict, train_config_from_dict
 from actionbind.errors import ActionbindError
 
@@ -334,17 +335,6 @@ def eval_lock(run_dir: str | os.PathLike, save: bool) -> Lock | contextlib.nullc
     if not save:
         return contextlib.nullcontext()
     return run_lock(run_dir, "`actionbind eval --no-save` reads it without writing")
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    """The SHA-256 of a file's bytes, in hex."""
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def trim_metrics(path: Path, epoch: int, row: dict[str, Any] | None) -> None:

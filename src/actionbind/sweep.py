@@ -374,7 +374,8 @@ def reach_ray(address: str, timeout: float) -> None:
     try:
         socket.create_connection((host, int(m.group("port"))), timeout=timeout).close()
     except socket.gaierror as e:
-        raise ActionbindError(f"cannot join the Ray cluster at {address}: unknown host {host!r} ({e.strerror})") from None
+        raise ActionbindError(f"cannot join the Ray cluster at {address}: unknown host {host!r} "
+                              f"({e.strerror})") from None
     except TimeoutError:
         raise ActionbindError(f"cannot join the Ray cluster at {address}: no answer within {timeout:g} s "
                               "(--connect-timeout)") from None
