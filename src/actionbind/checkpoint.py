@@ -212,11 +212,17 @@ def load_trainer_state(path: str | os.PathLike) -> dict[str, Any]:
     """A ``trainer_state.pt``, read without executing anything: only tensors, numbers, strings and containers of
     them are accepted (``torch.load(weights_only=True)``), so a crafted file is refused."""
     import pickle
+    import warnings
 
     try:
-        st = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():     # torch's note on the pickle protocol of a file it then refuses
+            warnings.simplefilter("ignore", UserWarning)
+            st = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        # torch's message: a paragraph of advice, then "WeightsUnpickler error:", then what it refused
+        text = str(e).split("WeightsUnpickler error:", 1)
+        lines = [line.strip() for line in text[-1].splitlines() if line.strip()] or [type(e).__name__]
+        first = lines[0]
         raise ActionbindError(f"{path}: refused, it holds more than tensors, numbers and strings (a file made to run "
                               f"code when loaded?): {first[:160]}") from None
     except (RuntimeError, EOFError, OSError, ValueError) as e:

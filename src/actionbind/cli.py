@@ -31,15 +31,16 @@ import warnings
 from pathlib import Path
 from typing import Literal
 
-from actionbind.errors import ActionbindError, ActionbindWarning, UsageError, suggest
+from actionbind.errors import ActionbindError, ActionbindWarning, UsageError, flags_or_usage_error, suggest
 
 
 def _tyro(cls, default, args, prog, description=""):
     import tyro
 
     # AvoidSubcommands: the preset picks the model kind, and its fields are plain --model.<field> flags
-    return tyro.cli(cls, default=default, args=args, prog=prog, description=description,
-                    config=(tyro.conf.AvoidSubcommands,))
+    return flags_or_usage_error(lambda: tyro.cli(cls, default=default, args=args, prog=prog,
+                                                 description=description, config=(tyro.conf.AvoidSubcommands,)),
+                                prog)
 
 
 def preset_lines(table: dict) -> str:
@@ -174,10 +175,11 @@ def cmd_sweep(args: list[str]) -> int:
     names = []
     while args and not args[0].startswith("-"):
         names.append(args.pop(0))
-    cfg, overrides = tyro.cli(SweepConfig, args=args, return_unknown_args=True, prog="actionbind sweep PRESET...",
-                              description="Train every PRESET at every seed (other flags: `train` overrides "
-                                          "applied to every job). Training presets:\n"
-                                          + preset_lines(presets.TRAIN))
+    prog = "actionbind sweep PRESET..."
+    cfg, overrides = flags_or_usage_error(
+        lambda: tyro.cli(SweepConfig, args=args, return_unknown_args=True, prog=prog,
+                         description="Train every PRESET at every seed (other flags: `train` overrides applied to "
+                                     "every job). Training presets:\n" + preset_lines(presets.TRAIN)), prog)
     states = run_sweep(names, cfg, overrides)
     return 1 if "failed" in states.values() else 0
 
@@ -337,6 +339,10 @@ def _main(argv: list[str] | None) -> int:
     debug = os.environ.get("ACTIONBIND_DEBUG", "") not in ("", "0")
     if argv[0] == "--debug":
         debug, argv = True, argv[1:]
+        if not argv:
+            print("actionbind: error: --debug needs a command after it (actionbind --debug VERB ...)",
+                  file=sys.stderr)
+            return 2
     verb, rest = argv[0], argv[1:]
     from actionbind import interrupt
 

@@ -24,3 +24,54 @@ def suggest(name: str, known) -> str:
 
     close = difflib.get_close_matches(str(name), list(known), n=1, cutoff=0.6)
     return f"; did you mean {close[0]!r}?" if close else ""
+
+
+_BOX = "│╭╮╰╯┃┏┓┗┛"
+
+
+def flags_or_usage_error(parse, prog: str):
+    """``parse()`` (a ``tyro.cli`` call) with tyro's boxed parse error turned into one :class:`UsageError` line:
+    the box's title and first paragraph, tyro's "perhaps you meant" flags, and where the full help is. Help
+    output (exit 0) passes through unchanged."""
+    import contextlib
+    import io
+    import sys
+
+    buffer = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(buffer):
+            return parse()
+    except SystemExit as e:
+        if e.code in (0, None):
+            sys.stderr.write(buffer.getvalue())
+            raise
+        raise UsageError(one_line(buffer.getvalue(), prog)) from None
+    finally:
+        if not sys.exc_info()[0]:
+            sys.stderr.write(buffer.getvalue())
+
+
+def one_line(box: str, prog: str) -> str:
+    """tyro's error box (paragraphs split by rules) as one line."""
+    sections, current = [], []
+    for raw in box.splitlines():
+        line = raw.strip()
+        if line.startswith(("╭", "┏", "╰", "┗")):          # the box's top (its title) and bottom
+            continue
+        text = line.strip(_BOX).strip()
+        if not text or set(text) <= set("─━"):              # a rule between paragraphs
+            if current:
+                sections.append(current)
+            current = []
+            continue
+        current.append(text)
+    if current:
+        sections.append(current)
+    sections = [s for s in sections if not s[0].startswith("For full helptext")]
+    first = " ".join(sections[0]) if sections else (box.strip().splitlines() or ["bad arguments"])[-1]
+    hint = ""
+    for s in sections[1:]:
+        if s[0].lower().startswith("perhaps you meant"):
+            flags = [t.split()[0] for t in s[1:] if t.startswith("-")]
+            hint = f"; did you mean {', '.join(flags[:3])}?" if flags else ""
+    return f"{first}{hint} (see `{prog} --help`)"

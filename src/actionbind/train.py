@@ -17,6 +17,7 @@ import json
 import math
 import shutil
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,7 @@ from actionbind.config import TrainConfig, to_dict
 from actionbind.data import training_set
 from actionbind.data.checks import check_data
 from actionbind.data.hdf5 import content_digest
-from actionbind.errors import ActionbindError
+from actionbind.errors import ActionbindError, ActionbindWarning
 from actionbind.kinds import spec_for
 from actionbind.models import build_model
 from actionbind.models.kernels import resolve_kernels, set_kernels
@@ -160,6 +161,9 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
         runs.check_same_data(first, cfg.train_data, data_digest)
     data = training_set(cfg, device)
     N = len(data)
+    if cfg.batch_size > N and resume is None:
+        warnings.warn(ActionbindWarning(f"--batch-size {cfg.batch_size} is larger than the {N} training transitions "
+                                        f"of {cfg.train_data}: every epoch is one step over all of them"), stacklevel=2)
     fit_idx = fit_sample(N, cfg.fit_check, cfg.seed).to(device) if cfg.fit_check else None
 
     # -- model, optimiser, RNG -----------------------------------------------------------------------

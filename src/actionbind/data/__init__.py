@@ -30,6 +30,13 @@ def check_output(path: str | Path) -> Path:
         readonly = hasattr(os, "statvfs") and bool(os.statvfs(path.parent).f_flag & os.ST_RDONLY)
         raise ActionbindError(f"cannot write output {path}: its folder {path.parent} is "
                               f"{'on a read-only file system' if readonly else 'not writable (permission denied)'}")
+    if path.exists():
+        import warnings
+
+        from actionbind.errors import ActionbindWarning
+
+        warnings.warn(ActionbindWarning(f"{path} exists; it is replaced when this collection finishes (stop it "
+                                        "before then to keep the old file)"), stacklevel=2)
     return path
 
 

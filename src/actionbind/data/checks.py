@@ -4,7 +4,8 @@
 file, the mismatch and the fix when it cannot serve the config: wrong format for the model kind, another
 environment than the preset's, images or crops of another size or channel count, another action space or actions
 outside it, episodes shorter than the evaluation's horizon, or no state ids where the dedup needs them. Training
-data that is an evaluation split gets a warning (:func:`warn_held_out_split`).
+data that is an evaluation split gets a warning (:func:`warn_held_out_split`), and evaluation data that is a
+training split too (:func:`warn_training_split`).
 """
 
 from __future__ import annotations
@@ -57,6 +58,27 @@ def warn_held_out_split(path: str | Path, attrs: dict[str, Any]) -> None:
                       ActionbindWarning, stacklevel=4)
 
 
+TRAINING = {"split": ("train",), "kind": ("train",)}
+"""File attributes that mark a training split (Atari ``split``, pick-and-place ``kind``; the grid worlds' from
+their env ids, ``...Train-v0``)."""
+
+
+def warn_training_split(path: str | Path, attrs: dict[str, Any]) -> None:
+    """Warn when evaluation data is a split the collectors write for training: its scores would be on episodes
+    that a model trained on that split has seen."""
+    import warnings
+
+    from actionbind.errors import ActionbindWarning
+
+    marks = [(k, attrs[k]) for k, split in TRAINING.items() if attrs.get(k) in split]
+    if "Train-v" in str(attrs.get("env_id", "")):
+        marks.append(("env_id", attrs["env_id"]))
+    if marks:
+        k, v = marks[0]
+        warnings.warn(f"eval data {path} is a training split (attribute {k} = {v!r}); evaluating goes on, but a "
+                      "model trained on this split has seen its episodes", ActionbindWarning, stacklevel=4)
+
+
 def _check_actions(path: str | Path, what: str, n_actions: int) -> None:
     """Every raw action of the file lies in 0..n_actions-1 (read here, before any folder is created)."""
     from actionbind.data.datasets import check_action_range
@@ -75,6 +97,8 @@ def check_data(cfg: Any, path: str | Path, role: str = "train", horizon: int = 1
     info = _check_data(cfg, path, role, horizon)
     if role == "train":                        # after the errors: a file that cannot serve needs no warning
         warn_held_out_split(path, info["attrs"])
+    elif role == "eval":
+        warn_training_split(path, info["attrs"])
     return info
 
 

@@ -351,10 +351,13 @@ def open_dataset(path: str | os.PathLike, fmt: str = FORMAT, required: tuple[str
         hint = (f" (an unfinished collection left {parts.name}/; rerun it to resume)" if parts.exists() else
                 f" (an unfinished collection left {partial.name})" if partial.exists() else "")
         raise ActionbindError(f"dataset not found: {p}{hint}")
+    if p.is_dir():
+        raise ActionbindError(f"{p} is a folder, not a dataset file")
     try:
         f = h5py.File(p, "r")
     except OSError as e:
-        raise ActionbindError(f"{p} is not a readable HDF5 file ({e.__class__.__name__}: {e})") from None
+        why = " ".join(str(e).split())                      # HDF5's messages span lines
+        raise ActionbindError(f"{p} is not a readable HDF5 file ({e.__class__.__name__}: {why})") from None
     try:
         if decode_attr(f.attrs.get("format")) != fmt:
             raise ActionbindError(f"{p} is not {what} (attribute format != {fmt!r})")

@@ -142,6 +142,9 @@ def write_report(sources: Sequence[str], out: str = "docs/results.md", readme: s
     out_path = Path(out)
     if out_path.is_dir():
         raise ActionbindError(f"--out {out} is a folder; name a Markdown file")
+    if out_path.suffix != ".md":           # its figures go to the folder of its stem, which a bare name would be
+        raise ActionbindError(f"--out {out}: name a Markdown file ending in .md (its figures go to "
+                              f"{out_path.parent / out_path.stem}/)")
     figures = out_path.parent / out_path.stem
     text = build_report(records, figures, out_path.stem)
     runs.atomic_write_text(out_path, text)
