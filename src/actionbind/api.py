@@ -132,7 +132,7 @@ def factored_input(obs: Any, m: Any, device: torch.device) -> tuple[torch.Tensor
 def load_run(path: str | os.PathLike, weights: str = "model.safetensors", device: str = "cpu") -> Run:
     """A run folder with its selected weights (``weights``: ``model.safetensors``, or ``last.safetensors``
     for the last epoch), in eval mode and without gradients."""
-    from actionbind.runs import load_config, load_model
+    from actionbind.runs.load import load_config, load_model
 
     model, cfg = load_model(path, weights, device=device)
     for p in model.parameters():

@@ -36,6 +36,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save as save_bytes
 
+from actionbind.atomic import umask
 from actionbind.errors import ActionbindError
 
 FOLDER, POINTER, MANIFEST = "checkpoint", "LATEST", "manifest.json"
@@ -125,7 +126,7 @@ def save(run_dir: str | os.PathLike, *, last: dict[str, torch.Tensor], best: dic
             files[name] = {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}  # no read-back
         manifest = {"epoch": epoch, "files": files, "record": record}
         _write_file(tmp / MANIFEST, json.dumps(manifest, indent=2).encode())
-        os.chmod(tmp, 0o777 & ~_umask())
+        os.chmod(tmp, 0o777 & ~umask())
         _fsync_dir(tmp)
         if final.exists():                       # an uncommitted folder of an earlier try at this epoch
             shutil.rmtree(final)
@@ -147,12 +148,6 @@ def save(run_dir: str | os.PathLike, *, last: dict[str, torch.Tensor], best: dic
             shutil.rmtree(old, ignore_errors=True) if old.is_dir() else old.unlink(missing_ok=True)
     (run_dir / LEGACY_STATE).unlink(missing_ok=True)
     return final
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def _publish(run_dir: Path, folder: Path) -> None:

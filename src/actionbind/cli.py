@@ -85,7 +85,7 @@ def cmd_train(args: list[str]) -> int:
     from actionbind import presets
     from actionbind.config import TrainConfig
     from actionbind.precision import tune_cpu_allocator_for
-    from actionbind.runs import load_config
+    from actionbind.runs.load import load_config
     from actionbind.train import train
 
     if args[:1] == ["--resume"]:
@@ -118,7 +118,7 @@ def cmd_eval(args: list[str]) -> int:
     from actionbind.kinds import DEFAULT_KIND
     from actionbind.precision import tune_cpu_allocator_for
     from actionbind.report.tables import format_result
-    from actionbind.runs import load_config
+    from actionbind.runs.load import load_config
 
     if args[:1] == ["--pretrained"]:                   # a model of the zoo by its row name
         from actionbind import zoo
@@ -136,7 +136,7 @@ def cmd_eval(args: list[str]) -> int:
     train_cfg, preset = load_config(run)
     kind = train_cfg.model.kind
     cls = eval_config_class(kind)
-    from actionbind.runs import is_entry
+    from actionbind.runs.load import is_entry
 
     cfg = _tyro(cls, cls(run=run, save=not is_entry(run)), args, f"actionbind eval RUN ({kind} run)")
     if cfg.save and is_entry(run):
@@ -144,7 +144,7 @@ def cmd_eval(args: list[str]) -> int:
     tune_cpu_allocator_for(cfg.device)
     result = evaluate_config(cfg)
     if cfg.json:
-        from actionbind.runs import atomic_write_text
+        from actionbind.atomic import atomic_write_text
 
         atomic_write_text(cfg.json, json.dumps(result, indent=2))
     print(format_result(Path(run).name, result, preset, kind))

@@ -38,8 +38,9 @@ import time
 from pathlib import Path
 from typing import Any, Iterable
 
+from actionbind.atomic import atomic_write_text, read_jsonl
 from actionbind.errors import ActionbindError
-from actionbind import runs
+from actionbind.lock import Lock
 
 FORMAT, FORMAT_VERSION = "actionbind-result", 1
 _TAG = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._=-]*$")
@@ -99,7 +100,7 @@ def build_record(run_dir: str | os.PathLike, evaluation: dict, *, row: str, pres
     metadata = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     keep = ("epoch", "step", "loss", "mean_batch_loss", "best_loss", "improved", "loss_spike", "seconds",
             "cpu_seconds", "transitions_per_s", "fit_train", "fit_eval")
-    epochs = [{k: r[k] for k in keep if k in r} for r in runs.read_jsonl(run_dir / "metrics.jsonl") if "epoch" in r]
+    epochs = [{k: r[k] for k in keep if k in r} for r in read_jsonl(run_dir / "metrics.jsonl") if "epoch" in r]
     return {"format": FORMAT, "format_version": FORMAT_VERSION, "row": row, "preset": preset, "seed": seed,
             "tag": tag, "overrides": list(overrides), "config": config, "metadata": metadata, "epochs": epochs,
             "eval": evaluation, "run": run_dir.name,
@@ -110,11 +111,11 @@ def build_record(run_dir: str | os.PathLike, evaluation: dict, *, row: str, pres
             "eval_cpu_seconds": evaluation.get("cpu_seconds"), "recorded": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
 
 
-def record_lock(store: str | os.PathLike, row: str, seed: int) -> runs.Lock:
+def record_lock(store: str | os.PathLike, row: str, seed: int) -> Lock:
     """The lock that makes one record one sweep's to write (held from before its training until it is written),
     so two sweeps sharing a store do not train the same job."""
     path = record_path(store, row, seed)
-    return runs.Lock(path.with_name(f".{path.stem}.lock"), f"results record {path}")
+    return Lock(path.with_name(f".{path.stem}.lock"), f"results record {path}")
 
 
 def write_record(store: str | os.PathLike, record: dict[str, Any]) -> Path:
@@ -124,7 +125,7 @@ def write_record(store: str | os.PathLike, record: dict[str, Any]) -> Path:
     if path.exists():
         raise ActionbindError(f"{path} already exists (another run recorded this row and seed); not replaced: move "
                               "it aside or give this sweep a --tag")
-    runs.atomic_write_text(path, json.dumps(record, indent=1) + "\n")
+    atomic_write_text(path, json.dumps(record, indent=1) + "\n")
     return path
 
 

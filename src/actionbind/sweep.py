@@ -35,9 +35,11 @@ from pathlib import Path
 from typing import Any, Literal
 
 
-from actionbind import checkpoint, interrupt, presets, progress, results, runs
+from actionbind import checkpoint, interrupt, presets, progress, results
+from actionbind.atomic import append_jsonl, atomic_write_text, read_jsonl
 from actionbind.config import TrainConfig, to_dict
 from actionbind.errors import ActionbindError, UsageError
+from actionbind.lock import Lock
 
 MANIFEST_FORMAT = "actionbind-sweep"
 RESERVED = ("--seed", "--out-dir", "--run-name", "--threads")
@@ -148,7 +150,7 @@ def open_sweep(sweep_dir: Path, jobs: list[dict[str, Any]], store: str) -> list[
                                   "use another --out")
         if old is None:
             manifest["jobs"].append(job)
-    runs.atomic_write_text(path, json.dumps(manifest, indent=1))
+    atomic_write_text(path, json.dumps(manifest, indent=1))
     return jobs
 
 
@@ -173,7 +175,7 @@ def pace(job: dict[str, Any], done: int) -> str:
     """", median 412 s an epoch: ~11.3 h to go" for a partial job, from its epochs' wall times so far ("" when
     none is logged). The median passes over epochs slowed by other work on the machine."""
     path = Path(job["config"]["out_dir"]) / job["name"] / "metrics.jsonl"
-    seconds = [r["seconds"] for r in runs.read_jsonl(path) if "epoch" in r and "seconds" in r]
+    seconds = [r["seconds"] for r in read_jsonl(path) if "epoch" in r and "seconds" in r]
     if not seconds:
         return ""
     median = statistics.median(seconds)
@@ -256,7 +258,7 @@ def _job_process(spec: dict[str, Any], out_path: str) -> None:
         outcome = {"status": "stopped", "error": "interrupted"}
     except Exception as e:  # noqa: BLE001 -- reported by the driver, the other jobs go on
         outcome = {"status": "failed", "error": f"{type(e).__name__}: {e}"}
-    runs.atomic_write_text(out_path, json.dumps(outcome))
+    atomic_write_text(out_path, json.dumps(outcome))
 
 
 def claim_records(todo: list[dict[str, Any]], store: str, held: contextlib.ExitStack,
@@ -291,7 +293,7 @@ def _remove_if_empty(folder: Path) -> None:
 
 
 def _log(sweep_dir: Path, **event: Any) -> None:
-    runs.append_jsonl(sweep_dir / "sweep.jsonl", {"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **event})
+    append_jsonl(sweep_dir / "sweep.jsonl", {"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **event})
 
 
 def _finish(job: dict[str, Any], outcome: dict[str, Any], sweep_dir: Path, store: str, bar) -> str:
@@ -502,7 +504,7 @@ def run_sweep(preset_names: list[str], cfg: SweepConfig, overrides: list[str]) -
             c = presets.get(presets.COLLECT, name, "collect")
             print(f"sweep: collecting {name}")
             collect_dataset(replace(c, workers=os.cpu_count() or 1) if hasattr(c, "workers") else c)
-    with runs.Lock(sweep_dir / ".lock", f"sweep folder {sweep_dir}"), contextlib.ExitStack() as held:
+    with Lock(sweep_dir / ".lock", f"sweep folder {sweep_dir}"), contextlib.ExitStack() as held:
         todo = claim_records(todo, cfg.results, held, states)
         open_sweep(sweep_dir, jobs, cfg.results)
         bar = progress.progress_bar(total=len(jobs), initial=len(jobs) - len(todo), desc=f"sweep {sweep_dir.name}",

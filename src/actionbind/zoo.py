@@ -25,9 +25,11 @@ from typing import Any
 import torch
 from safetensors.torch import save_file
 
-from actionbind import runs
+from actionbind.atomic import atomic_write
+from actionbind.checkpoint import file_sha256
 from actionbind.config import to_dict
 from actionbind.errors import ActionbindError, suggest
+from actionbind.runs.load import ENTRY_FORMAT, ENTRY_FORMAT_VERSION, load_config, read_weights
 
 FP16_MAX = 65504.0
 
@@ -42,7 +44,7 @@ def entry_path(zoo: str | os.PathLike, row: str, seed: int) -> Path:
     return Path(zoo) / row / f"seed{seed}.safetensors"
 
 
-sha256 = runs.file_sha256
+sha256 = file_sha256
 
 
 def shipped_state(state: dict[str, torch.Tensor], buffers: set[str]) -> dict[str, torch.Tensor]:
@@ -62,16 +64,16 @@ def export(run_dir: str | os.PathLike, path: str | os.PathLike, *, row: str, see
     record holds under ``weights``: ``file`` (as given), ``sha256``, ``bytes``, ``dtype`` and ``source_sha256``."""
     from actionbind.models import build_model
 
-    cfg, _ = runs.load_config(run_dir)
+    cfg, _ = load_config(run_dir)
     src = Path(run_dir) / weights
     if not src.exists():
         raise ActionbindError(f"{src} not found: nothing to put in the zoo")
     buffers = {name for name, _ in build_model(cfg).named_buffers()}
-    state = shipped_state(runs.read_weights(src), buffers)
-    meta = {"format": runs.ENTRY_FORMAT, "format_version": str(runs.ENTRY_FORMAT_VERSION), "row": row, "preset": preset,
+    state = shipped_state(read_weights(src), buffers)
+    meta = {"format": ENTRY_FORMAT, "format_version": str(ENTRY_FORMAT_VERSION), "row": row, "preset": preset,
             "seed": str(seed), "config": json.dumps(to_dict(cfg)), "source_sha256": sha256(src)}
     path = Path(path)
-    runs.atomic_write(path, lambda tmp: save_file(state, tmp, metadata=meta))
+    atomic_write(path, lambda tmp: save_file(state, tmp, metadata=meta))
     return {"file": str(path), "sha256": sha256(path), "bytes": path.stat().st_size,
             "dtype": "float16 parameters, float32 buffers", "source_sha256": meta["source_sha256"]}
 

@@ -37,7 +37,7 @@ def collect_dataset(cfg: Any) -> dict:
     """Run the collection ``cfg`` describes, one process per output at a time; returns its statistics."""
     from contextlib import ExitStack
 
-    from actionbind.runs import Lock
+    from actionbind.lock import Lock
 
     with ExitStack() as locks:
         for out in outputs(cfg):

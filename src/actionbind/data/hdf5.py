@@ -27,7 +27,6 @@ import hashlib
 import json
 import math
 import os
-import platform
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,23 +37,11 @@ import numpy as np
 
 from actionbind import __version__
 from actionbind.errors import ActionbindError
+from actionbind.provenance import library_versions
 
 FORMAT = "actionbind-episodes"
 FORMAT_VERSION = 1
 REQUIRED = ("frames", "actions")
-
-
-def library_versions() -> dict[str, str]:
-    """Versions of the libraries that shape the data (recorded in every file and run)."""
-    import importlib.metadata as md
-
-    out = {"python": platform.python_version()}
-    for name in ("numpy", "gymnasium", "matplotlib", "pillow", "h5py", "torch", "ale-py", "pybullet"):
-        try:
-            out[name] = md.version(name)
-        except md.PackageNotFoundError:
-            pass
-    return out
 
 
 class _WriteSink:

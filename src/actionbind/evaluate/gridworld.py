@@ -27,7 +27,10 @@ from actionbind.metrics.correlation import slot_correlation
 from actionbind.metrics.ranking import duplicate_pairs, positive_ranks, ranking_metrics
 from actionbind.models.world_model import WorldModel
 from actionbind.precision import autocast, resolve_device, resolve_precision
-from actionbind import interrupt, runs
+from actionbind import interrupt
+from actionbind.atomic import append_jsonl, atomic_save_npz, atomic_write_text
+from actionbind.runs.folder import cpu_seconds, eval_lock
+from actionbind.runs.load import load_model
 from actionbind.progress import progress_bar
 
 
@@ -82,7 +85,7 @@ def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] =
     does not hold verbatim (:func:`actionbind.data.overlap.seen_queries`), and their count. ``run_dir`` may
     also be a model file of the zoo or a loaded :class:`actionbind.api.Run`."""
     run_dir = Path(run_dir)
-    with runs.eval_lock(run_dir, save):
+    with eval_lock(run_dir, save):
         return _evaluate(run_dir, data, horizons=horizons, ks=ks, dedup=dedup, ties=ties, negatives=negatives,
                          correlation=correlation, batch=batch, device=device, precision=precision,
                          embeddings=embeddings, unseen_in=unseen_in, weights=weights, save=save, progress=progress)
@@ -90,14 +93,14 @@ def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] =
 
 def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlation, batch, device, precision,
               embeddings, unseen_in, weights, save, progress) -> dict:
-    t0, c0 = time.perf_counter(), runs.cpu_seconds()
+    t0, c0 = time.perf_counter(), cpu_seconds()
     dev = resolve_device(device)
     prec = resolve_precision(precision, dev)
     if embeddings:
         from actionbind.data import check_output
 
         check_output(embeddings)
-    model, cfg = runs.load_model(run_dir, weights, device=str(dev))
+    model, cfg = load_model(run_dir, weights, device=str(dev))
     check_data(cfg, data, "eval", max(horizons))
     ep = load_episodes(data)
     paths = PathSet(ep, cfg.action_encoding)
@@ -148,7 +151,7 @@ def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlatio
     if objects is not None and objects.positions.shape[2] <= model.cfg.num_slots:
         results.update(slot_binding(model, z_all, paths.actions, objects, batch, dev, prec))
     results["seconds"] = time.perf_counter() - t0
-    results["cpu_seconds"] = runs.cpu_seconds() - c0
+    results["cpu_seconds"] = cpu_seconds() - c0
     results["encode_seconds"] = t_enc
     if embeddings:
         arrays = {"z_all": z_all.numpy()}
@@ -157,10 +160,10 @@ def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlatio
         if ids_all is not None:
             arrays["state_ids"] = ids_all
         path = Path(embeddings)
-        runs.atomic_save_npz(path if path.suffix == ".npz" else path.with_suffix(".npz"), arrays)
+        atomic_save_npz(path if path.suffix == ".npz" else path.with_suffix(".npz"), arrays)
     if save:
-        runs.atomic_write_text(Path(run_dir) / "eval.json", json.dumps(results, indent=2))
-        runs.append_jsonl(Path(run_dir) / "metrics.jsonl", {"eval": results})
+        atomic_write_text(Path(run_dir) / "eval.json", json.dumps(results, indent=2))
+        append_jsonl(Path(run_dir) / "metrics.jsonl", {"eval": results})
     return results
 
 

@@ -43,7 +43,10 @@ from actionbind.metrics.probe import position_summary, probe_positions, train_pr
 from actionbind.metrics.ranking import (candidate_distances, distance_parts, motion_diagnostics, rank_diagnostics,
                                        ranking_metrics, ranks_from_distances)
 from actionbind.precision import resolve_device
-from actionbind import interrupt, runs
+from actionbind import interrupt
+from actionbind.atomic import append_jsonl, atomic_save_npz, atomic_write_text
+from actionbind.runs.folder import cpu_seconds, eval_lock
+from actionbind.runs.load import load_model, save_weights
 
 
 # -- encoding and rollouts ---------------------------------------------------------------------------------
@@ -117,17 +120,17 @@ def evaluate_fwm(run_dir: str | Path, data: Sequence[str | Path], *, probe_data:
                   weights=weights, batch=batch, device=device, negatives_cache=negatives_cache, workers=workers,
                   goal_check_factory=goal_check_factory, save=save, progress=progress)
     run_dir = Path(run_dir)                     # a run folder, a model file or a loaded Run
-    with runs.eval_lock(run_dir, save):
+    with eval_lock(run_dir, save):
         return _evaluate_fwm(run_dir, data, **kwargs)
 
 
 def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, probe_lr, probe_batch, probe_hidden,
                   ranking, eps_cm, copies, max_tries, simulate, attention_demos, seed, weights, batch, device,
                   negatives_cache, workers, goal_check_factory, save, progress) -> dict:
-    t0, c0 = time.perf_counter(), runs.cpu_seconds()
+    t0, c0 = time.perf_counter(), cpu_seconds()
     run_dir = Path(run_dir)
     dev = resolve_device(device)
-    model, cfg = runs.load_model(run_dir, weights, device=str(dev))
+    model, cfg = load_model(run_dir, weights, device=str(dev))
     if not isinstance(cfg.model, FWMConfig):
         raise ActionbindError(f"{run_dir}: a {cfg.model.kind} run; evaluate_fwm needs a factored (fwm) run")
     bit = cfg.model.action_type_bit
@@ -148,7 +151,7 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
     results: dict = {"run": str(run_dir), "probe": {"data": str(pdata.path), "states": n, "losses": probe_losses},
                      "one_step_train": check, "tasks": {}, "device": str(dev)}
     if save:
-        runs.save_weights(probe.state_dict(), run_dir / "probe.safetensors")
+        save_weights(probe.state_dict(), run_dir / "probe.safetensors")
 
     pooled: dict = {"pos": [], "dists": {}, "motion": {}}   # eps -> [(task, [n, M] distances / motion, toward)]
     for path in data:
@@ -234,10 +237,10 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
             k: {**(ranking_metrics(ranks_from_distances(d), (1,)) if len(d) else {}), "demos": len(d),
                 "diagnostics": rank_diagnostics(d), "motion": motion_diagnostics(*mk[k])} for k, d in dk.items()}
     results["seconds"] = time.perf_counter() - t0
-    results["cpu_seconds"] = runs.cpu_seconds() - c0
+    results["cpu_seconds"] = cpu_seconds() - c0
     if save:
-        runs.atomic_write_text(run_dir / "eval.json", json.dumps(results, indent=2))
-        runs.append_jsonl(run_dir / "metrics.jsonl", {"eval": results})
+        atomic_write_text(run_dir / "eval.json", json.dumps(results, indent=2))
+        append_jsonl(run_dir / "metrics.jsonl", {"eval": results})
     return results
 
 
@@ -275,7 +278,7 @@ def save_attention(run_dir: Path, task: str, alpha_enc: list, alpha_roll: list, 
               "action_type": pad(types, 255, np.uint8), "cube": pad([c.astype(np.int16) for c in cubes], -1, np.int16),
               "length": np.array([len(a) for a in alpha_enc])}
     npz = run_dir / f"attention-{task}.npz"
-    runs.atomic_save_npz(npz, arrays)
+    atomic_save_npz(npz, arrays)
     # The check of docs/protocol.md §P8: at a pick alpha peaks on the picked cube, at a place on the held (released) cube.
     summary = {"demos": E}
     for name, key in (("encoded", "alpha_encoded"), ("rollout", "alpha_rollout")):
@@ -287,7 +290,7 @@ def save_attention(run_dir: Path, task: str, alpha_enc: list, alpha_roll: list, 
             summary[f"{name}_{kind}_weight_on_cube"] = float(on.mean()) if len(on) else float("nan")
             summary[f"{name}_{kind}_argmax_is_cube"] = (float((w.argmax(1) == cu[sel]).mean()) if len(w)
                                                         else float("nan"))
-    runs.atomic_write_text(run_dir / f"attention-{task}.json", json.dumps(summary, indent=2))
+    atomic_write_text(run_dir / f"attention-{task}.json", json.dumps(summary, indent=2))
     from actionbind.report.figures import plot_demo_attention
 
     plot_demo_attention(run_dir / f"attention-{task}.png", arrays, task, plot_demos)

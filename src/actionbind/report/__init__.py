@@ -21,7 +21,7 @@ import re
 from pathlib import Path
 from typing import Sequence
 
-from actionbind import runs
+from actionbind.atomic import atomic_write_text
 from actionbind.errors import ActionbindError
 from actionbind.metrics.binding import TRACKED_R2
 from actionbind.report.compare import ci_markdown, dedup_markdown, objects_markdown, records_csv
@@ -131,7 +131,7 @@ def update_readme(readme: str | os.PathLike, records: list[dict], report_link: s
         body += ["", b]
     pre, rest = text.split(README_BEGIN, 1)
     post = rest.split(README_END, 1)[1]
-    runs.atomic_write_text(path, pre + README_BEGIN + "\n" + "\n".join(body) + "\n" + README_END + post)
+    atomic_write_text(path, pre + README_BEGIN + "\n" + "\n".join(body) + "\n" + README_END + post)
 
 
 def write_report(sources: Sequence[str], out: str = "docs/results.md", readme: str = "") -> Path:
@@ -144,8 +144,8 @@ def write_report(sources: Sequence[str], out: str = "docs/results.md", readme: s
         raise ActionbindError(f"--out {out} is a folder; name a Markdown file")
     figures = out_path.parent / out_path.stem
     text = build_report(records, figures, out_path.stem)
-    runs.atomic_write_text(out_path, text)
-    runs.atomic_write_text(out_path.with_suffix(".csv"), records_csv(records))
+    atomic_write_text(out_path, text)
+    atomic_write_text(out_path.with_suffix(".csv"), records_csv(records))
     if readme:
         update_readme(readme, records, os.path.relpath(out_path, Path(readme).parent))
     return out_path

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from actionbind import runs
+from actionbind.atomic import atomic_write
 from actionbind.report.tables import ci95
 
 
@@ -23,7 +23,7 @@ def _plt():
 
 
 def _save(fig, path: Path) -> None:
-    runs.atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=90, bbox_inches="tight"))
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=90, bbox_inches="tight"))
     _plt().close(fig)
 
 
@@ -171,5 +171,5 @@ def plot_demo_attention(path: Path, arrays: dict, task: str, demos: int) -> None
         ax.set_yticks(range(T), labels, fontsize=7)
         ax.set_title(f"{task} demo {i}", fontsize=8)
     fig.colorbar(im, ax=axes[0].tolist(), fraction=0.03, label="alpha")
-    runs.atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
     plt.close(fig)

@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from actionbind import runs
+from actionbind.atomic import atomic_save_npz
 from actionbind.data.pool import ordered_chunks
 from actionbind.data.pickplace.store import PickPlaceData
 from actionbind.envs.pickplace import config as C
@@ -135,5 +135,5 @@ def demo_negatives(d: PickPlaceData, task: str, demos: list[dict], eps_cm: float
             out["ok"][e] = True
             out["negatives"][e, :, :negs.shape[1]] = negs
     if path is not None:
-        runs.atomic_save_npz(path, {**out, "episode_seed": d["episode_seed"]})
+        atomic_save_npz(path, {**out, "episode_seed": d["episode_seed"]})
     return {**out, "simulated": simulated, "cache": str(path) if path else ""}

@@ -39,11 +39,11 @@ from typing import Any
 import numpy as np
 
 from actionbind import __version__
-from actionbind.data.hdf5 import library_versions
 from actionbind.data.pickplace.store import EPISODE_FIELDS, STATE_FIELDS, TRANSITION_FIELDS
 from actionbind.envs.pickplace import config as C
 from actionbind.envs.pickplace.simstate import SIM_FIELDS, SimState
 from actionbind.errors import ActionbindError
+from actionbind.provenance import library_versions
 
 FORMAT = "actionbind-pickplace-states"
 FORMAT_VERSION = 1

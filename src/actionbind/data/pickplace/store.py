@@ -44,10 +44,11 @@ import h5py
 import numpy as np
 
 from actionbind import __version__
-from actionbind.data.hdf5 import PartialFile, decode_attr, library_versions, open_dataset
+from actionbind.data.hdf5 import PartialFile, decode_attr, open_dataset
 from actionbind.envs.pickplace import config as C
 from actionbind.envs.pickplace.observe import factored_state
 from actionbind.errors import ActionbindError
+from actionbind.provenance import library_versions
 
 FORMAT = "actionbind-pickplace"
 FORMAT_VERSION = 1
