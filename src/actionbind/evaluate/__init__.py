@@ -12,14 +12,15 @@ from pathlib import Path
 
 from actionbind.errors import ActionbindError
 from actionbind.kinds import spec_for
-from actionbind import runs
+from actionbind.runs.load import load_config
+from actionbind.runs.tracking import log_evaluation
 
 
 def evaluate_run(run_dir: str | Path, save: bool = True) -> dict | None:
     """The end-of-training evaluation of a run folder on its config's ``eval_data`` with the defaults of the
     paper (None when the config names none). ``save=False`` leaves the folder as it is (and evaluates a
     self-contained weights file)."""
-    cfg, _ = runs.load_config(run_dir)
+    cfg, _ = load_config(run_dir)
     if not cfg.eval_data:
         return None
     for path in cfg.eval_data:
@@ -27,7 +28,7 @@ def evaluate_run(run_dir: str | Path, save: bool = True) -> dict | None:
             raise ActionbindError(f"eval data {path} of run {run_dir} not found")
     result = spec_for(cfg.model.kind).load("evaluate_run")(run_dir, cfg, save=save)
     if save:
-        runs.log_evaluation(run_dir, result)
+        log_evaluation(run_dir, result)
     return result
 
 
@@ -40,7 +41,7 @@ def evaluate_config(cfg) -> dict:
     """``actionbind eval``: evaluate ``cfg.run`` with the given options (the data default to the run's
     ``eval_data``); returns the results, also saved in the run folder unless ``cfg.save`` is off. ``cfg`` is
     the options class of the run's model kind (:func:`eval_config_class`)."""
-    train_cfg, _ = runs.load_config(cfg.run)
+    train_cfg, _ = load_config(cfg.run)
     spec = spec_for(train_cfg.model.kind)
     cls = spec.load("eval_config")
     if not isinstance(cfg, cls):

@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 import torch
 
+from actionbind.config import EvalConfig
 from actionbind.data.checks import check_data
 from actionbind.data.datasets import PathSet, check_fits
 from actionbind.data.hdf5 import load_episodes
@@ -84,84 +85,97 @@ def evaluate(run_dir: str | Path, data: str | Path, *, horizons: Sequence[int] =
     ``unseen_in`` (a train split) each horizon also holds ``unseen``: the metrics over the queries that split
     does not hold verbatim (:func:`actionbind.data.overlap.seen_queries`), and their count. ``run_dir`` may
     also be a model file of the zoo or a loaded :class:`actionbind.api.Run`."""
-    run_dir = Path(run_dir)
-    with eval_lock(run_dir, save):
-        return _evaluate(run_dir, data, horizons=horizons, ks=ks, dedup=dedup, ties=ties, negatives=negatives,
-                         correlation=correlation, batch=batch, device=device, precision=precision,
-                         embeddings=embeddings, unseen_in=unseen_in, weights=weights, save=save, progress=progress)
+    opts = EvalConfig(run=str(Path(run_dir)), data=str(data), horizons=tuple(horizons), ks=tuple(ks), dedup=dedup,
+                      ties=ties, negatives=negatives, correlation=correlation, embeddings=str(embeddings or ""),
+                      unseen_in=str(unseen_in or ""), weights=weights, save=save, batch=batch, device=device,
+                      precision=precision)
+    return evaluate_with(opts, progress)
 
 
-def _evaluate(run_dir, data, *, horizons, ks, dedup, ties, negatives, correlation, batch, device, precision,
-              embeddings, unseen_in, weights, save, progress) -> dict:
+def evaluate_with(opts: EvalConfig, progress: bool = True) -> dict:
+    """:func:`evaluate` with its options as one validated :class:`~actionbind.config.EvalConfig` (``opts.data``
+    named, ``opts.dedup`` a rule rather than ``run``)."""
+    if opts.dedup == "run":
+        raise ActionbindError("evaluate_with needs a dedup rule (none, mask or rank1), not 'run'; evaluate_options "
+                              "resolves it from the run")
+    with eval_lock(opts.run, opts.save):
+        return _evaluate(opts, progress)
+
+
+def _evaluate(opts: EvalConfig, progress: bool) -> dict:
+    run_dir, data = Path(opts.run), opts.data
     t0, c0 = time.perf_counter(), cpu_seconds()
-    dev = resolve_device(device)
-    prec = resolve_precision(precision, dev)
-    if embeddings:
+    dev = resolve_device(opts.device)
+    prec = resolve_precision(opts.precision, dev)
+    if opts.embeddings:
         from actionbind.data import check_output
 
-        check_output(embeddings)
-    model, cfg = load_model(run_dir, weights, device=str(dev))
-    check_data(cfg, data, "eval", max(horizons))
+        check_output(opts.embeddings)
+    model, cfg = load_model(run_dir, opts.weights, device=str(dev))
+    check_data(cfg, data, "eval", max(opts.horizons))
     ep = load_episodes(data)
     paths = PathSet(ep, cfg.action_encoding)
     check_fits(cfg.model, paths.channels, paths.action_dim, ep.frames.shape[-2], cfg.action_encoding, str(data))
-    if max(horizons) > paths.steps:
-        raise ActionbindError(f"{data}: episodes have {paths.steps} steps, horizon {max(horizons)} requested")
-    if negatives >= paths.num_episodes:        # negatives are other episodes' targets, drawn without replacement
-        raise ActionbindError(f"--negatives {negatives}: {data} holds {paths.num_episodes} episodes, so a target has "
-                              f"at most {paths.num_episodes - 1} negatives (0: all of them)")
-    if dedup != "none" and paths.state_ids is None:
-        raise ActionbindError(f"{data}: dedup={dedup!r} needs state ids, which this dataset does not store")
+    if max(opts.horizons) > paths.steps:
+        raise ActionbindError(f"{data}: episodes have {paths.steps} steps, horizon {max(opts.horizons)} requested")
+    if opts.negatives >= paths.num_episodes:   # negatives are other episodes' targets, drawn without replacement
+        raise ActionbindError(f"--negatives {opts.negatives}: {data} holds {paths.num_episodes} episodes, so a target "
+                              f"has at most {paths.num_episodes - 1} negatives (0: all of them)")
+    if opts.dedup != "none" and paths.state_ids is None:
+        raise ActionbindError(f"{data}: dedup={opts.dedup!r} needs state ids, which this dataset does not store")
     seen = None
-    if unseen_in:
+    if opts.unseen_in:
         from actionbind.data.overlap import seen_queries
 
-        check_data(cfg, unseen_in, "--unseen-in")       # a split to compare with, of any kind
-        seen = seen_queries(load_episodes(unseen_in), ep, horizons)                # {h: bool [E]}
+        check_data(cfg, opts.unseen_in, "--unseen-in")       # a split to compare with, of any kind
+        seen = seen_queries(load_episodes(opts.unseen_in), ep, opts.horizons)           # {h: bool [E]}
     ids_all = paths.state_ids
     objects = tracked_objects(ep)
     del ep
 
     with progress_bar(total=paths.num_episodes * (paths.steps + 1), desc=f"encode {Path(data).name}", unit=" frames",
               disable=not progress, leave=False) as bar:
-        z_all = encode_all(model, paths, batch, dev, prec, bar)       # [E, T+1, K, D]
+        z_all = encode_all(model, paths, opts.batch, dev, prec, bar)  # [E, T+1, K, D]
     t_enc = time.perf_counter() - t0
-    preds = rollout_all(model, z_all[:, 0], paths.actions, horizons, batch, dev, prec)
-    results: dict = {"run": str(run_dir), "data": str(data), "episodes": paths.num_episodes, "dedup": dedup,
-                     "ties": ties, "negatives": negatives or paths.num_episodes - 1, "precision": prec,
+    preds = rollout_all(model, z_all[:, 0], paths.actions, opts.horizons, opts.batch, dev, prec)
+    results: dict = {"run": str(run_dir), "data": str(data), "episodes": paths.num_episodes, "dedup": opts.dedup,
+                     "ties": opts.ties, "negatives": opts.negatives or paths.num_episodes - 1, "precision": prec,
                      "device": str(dev), "horizons": {}}
-    if unseen_in:
-        results["unseen_in"] = str(unseen_in)
-    also = ALSO_DEDUP.get(dedup)
-    for h in horizons:
+    if opts.unseen_in:
+        results["unseen_in"] = str(opts.unseen_in)
+    also = ALSO_DEDUP.get(opts.dedup)
+    for h in opts.horizons:
         ids = ids_all[:, h] if ids_all is not None else None
-        ranks = positive_ranks(z_all[:, h], preds[h], ids=ids, dedup=dedup, ties=ties, negatives=negatives)
-        res = ranking_metrics(ranks, ks)
+        ranks = positive_ranks(z_all[:, h], preds[h], ids=ids, dedup=opts.dedup, ties=opts.ties,
+                               negatives=opts.negatives)
+        res = ranking_metrics(ranks, opts.ks)
         if ids is not None:
             res["duplicate_pairs"] = duplicate_pairs(ids)
         if also:                                   # the other dedup rule, over all queries, for comparison
             res[f"dedup_{also}"] = ranking_metrics(
-                positive_ranks(z_all[:, h], preds[h], ids=ids, dedup=also, ties=ties, negatives=negatives), ks)
+                positive_ranks(z_all[:, h], preds[h], ids=ids, dedup=also, ties=opts.ties, negatives=opts.negatives),
+                opts.ks)
         if seen is not None:                       # ranked among all candidates, averaged over unseen queries
             keep = ~seen[h]
-            res["unseen"] = {"queries": int(keep.sum()), **(ranking_metrics(ranks[keep], ks) if keep.any() else {})}
+            res["unseen"] = {"queries": int(keep.sum()),
+                             **(ranking_metrics(ranks[keep], opts.ks) if keep.any() else {})}
         results["horizons"][str(h)] = res
-    if correlation:
+    if opts.correlation:
         results["slot_correlation"] = slot_correlation(z_all.reshape(-1, *z_all.shape[2:]).numpy())
     if objects is not None and objects.positions.shape[2] <= model.cfg.num_slots:
-        results.update(slot_binding(model, z_all, paths.actions, objects, batch, dev, prec))
+        results.update(slot_binding(model, z_all, paths.actions, objects, opts.batch, dev, prec))
     results["seconds"] = time.perf_counter() - t0
     results["cpu_seconds"] = cpu_seconds() - c0
     results["encode_seconds"] = t_enc
-    if embeddings:
+    if opts.embeddings:
         arrays = {"z_all": z_all.numpy()}
-        arrays.update({f"pred_{h}": preds[h].numpy() for h in horizons})
-        arrays.update({f"target_{h}": z_all[:, h].numpy() for h in horizons})
+        arrays.update({f"pred_{h}": preds[h].numpy() for h in opts.horizons})
+        arrays.update({f"target_{h}": z_all[:, h].numpy() for h in opts.horizons})
         if ids_all is not None:
             arrays["state_ids"] = ids_all
-        path = Path(embeddings)
+        path = Path(opts.embeddings)
         atomic_save_npz(path if path.suffix == ".npz" else path.with_suffix(".npz"), arrays)
-    if save:
+    if opts.save:
         atomic_write_text(Path(run_dir) / "eval.json", json.dumps(results, indent=2))
         append_jsonl(Path(run_dir) / "metrics.jsonl", {"eval": results})
     return results
@@ -186,10 +200,7 @@ def evaluate_options(cfg, train_cfg) -> dict:
     if not data:
         raise ActionbindError(f"no eval dataset: pass --data (the run {cfg.run} names none)")
     dedup = train_cfg.eval_dedup if cfg.dedup == "run" else cfg.dedup
-    return evaluate(cfg.run, data, horizons=cfg.horizons, ks=cfg.ks, dedup=dedup, ties=cfg.ties,
-                    negatives=cfg.negatives, correlation=cfg.correlation, batch=cfg.batch, device=cfg.device,
-                    precision=cfg.precision, embeddings=cfg.embeddings or None, unseen_in=cfg.unseen_in or None,
-                    weights=cfg.weights, save=cfg.save)
+    return evaluate_with(replace(cfg, data=data, dedup=dedup))
 
 
 @dataclass(frozen=True)

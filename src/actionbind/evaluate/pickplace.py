@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Sequence
 
@@ -32,7 +33,7 @@ import numpy as np
 import torch
 from actionbind.progress import progress_iter
 
-from actionbind.config import FWMConfig
+from actionbind.config import FWMConfig, FWMEvalConfig
 from actionbind.data.checks import check_data
 from actionbind.data.pickplace.datasets import PickPlaceStates, action_vectors
 from actionbind.data.pickplace.negatives import CM, demo_arrays, demo_negatives
@@ -114,43 +115,48 @@ def evaluate_fwm(run_dir: str | Path, data: Sequence[str | Path], *, probe_data:
     ``negatives_cache``: see :func:`demo_negatives`. With ``save`` the run folder is this process's for the
     whole evaluation.
     """
-    kwargs = dict(probe_data=probe_data, probe_states=probe_states, probe_epochs=probe_epochs, probe_lr=probe_lr,
-                  probe_batch=probe_batch, probe_hidden=probe_hidden, ranking=ranking, eps_cm=eps_cm, copies=copies,
-                  max_tries=max_tries, simulate=simulate, attention_demos=attention_demos, seed=seed,
-                  weights=weights, batch=batch, device=device, negatives_cache=negatives_cache, workers=workers,
-                  goal_check_factory=goal_check_factory, save=save, progress=progress)
-    run_dir = Path(run_dir)                     # a run folder, a model file or a loaded Run
-    with eval_lock(run_dir, save):
-        return _evaluate_fwm(run_dir, data, **kwargs)
+    opts = FWMEvalConfig(run=str(Path(run_dir)), data=tuple(str(p) for p in data), probe_data=str(probe_data or ""),
+                         probe_states=probe_states, probe_epochs=probe_epochs, probe_lr=probe_lr,
+                         probe_batch=probe_batch, probe_hidden=probe_hidden, ranking=ranking,
+                         eps_cm=tuple(eps_cm), copies=copies, max_tries=max_tries, simulate=simulate,
+                         workers=workers, negatives_cache=negatives_cache, attention_demos=attention_demos,
+                         seed=seed, weights=weights, save=save, batch=batch, device=device)
+    return evaluate_fwm_with(opts, goal_check_factory, progress)
 
 
-def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, probe_lr, probe_batch, probe_hidden,
-                  ranking, eps_cm, copies, max_tries, simulate, attention_demos, seed, weights, batch, device,
-                  negatives_cache, workers, goal_check_factory, save, progress) -> dict:
+def evaluate_fwm_with(opts: FWMEvalConfig, goal_check_factory=None, progress: bool = True) -> dict:
+    """:func:`evaluate_fwm` with its options as one validated :class:`~actionbind.config.FWMEvalConfig`
+    (``opts.data`` naming the demo files)."""
+    with eval_lock(opts.run, opts.save):      # a run folder, a model file or a loaded Run
+        return _evaluate_fwm(opts, goal_check_factory, progress)
+
+
+def _evaluate_fwm(opts: FWMEvalConfig, goal_check_factory, progress: bool) -> dict:
     t0, c0 = time.perf_counter(), cpu_seconds()
-    run_dir = Path(run_dir)
-    dev = resolve_device(device)
-    model, cfg = load_model(run_dir, weights, device=str(dev))
+    run_dir, data = Path(opts.run), opts.data
+    dev = resolve_device(opts.device)
+    model, cfg = load_model(run_dir, opts.weights, device=str(dev))
     if not isinstance(cfg.model, FWMConfig):
         raise ActionbindError(f"{run_dir}: a {cfg.model.kind} run; evaluate_fwm needs a factored (fwm) run")
     bit = cfg.model.action_type_bit
     if not data:
         raise ActionbindError("no demo files: pass --data DEMOS.h5 [...]")
-    for path in (*data, probe_data or cfg.train_data):      # every input readable before any work
+    for path in (*data, opts.probe_data or cfg.train_data):  # every input readable before any work
         check_data(cfg, path, "eval")
 
     # -- probe on the frozen model ------------------------------------------------------------------------
-    pdata = load_pickplace(probe_data or cfg.train_data)
+    pdata = load_pickplace(opts.probe_data or cfg.train_data)
     pstates = PickPlaceStates(pdata, dev)
-    n = min(len(pstates), probe_states) if probe_states else len(pstates)
-    z_probe = encode_states(model, pstates, np.arange(n), batch)
-    probe, probe_losses = train_probe(z_probe, torch.from_numpy(pdata["positions"][:n] * CM), epochs=probe_epochs,
-                                      lr=probe_lr, batch=probe_batch, hidden=probe_hidden, seed=seed, device=dev)
+    n = min(len(pstates), opts.probe_states) if opts.probe_states else len(pstates)
+    z_probe = encode_states(model, pstates, np.arange(n), opts.batch)
+    probe, probe_losses = train_probe(z_probe, torch.from_numpy(pdata["positions"][:n] * CM),
+                                      epochs=opts.probe_epochs, lr=opts.probe_lr, batch=opts.probe_batch,
+                                      hidden=opts.probe_hidden, seed=opts.seed, device=dev)
     check = one_step_check(model, pdata, z_probe, bit)
     del pstates, z_probe
     results: dict = {"run": str(run_dir), "probe": {"data": str(pdata.path), "states": n, "losses": probe_losses},
                      "one_step_train": check, "tasks": {}, "device": str(dev)}
-    if save:
+    if opts.save:
         save_weights(probe.state_dict(), run_dir / "probe.safetensors")
 
     pooled: dict = {"pos": [], "dists": {}, "motion": {}}   # eps -> [(task, [n, M] distances / motion, toward)]
@@ -158,7 +164,7 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
         d = load_pickplace(path)
         task = str(d.attrs.get("task", Path(path).stem))
         states = PickPlaceStates(d, dev)
-        z_all = encode_states(model, states, np.arange(len(states)), batch)   # [S, K, Dz]
+        z_all = encode_states(model, states, np.arange(len(states)), opts.batch)  # [S, K, Dz]
         enc_pos = probe_positions(probe, z_all)                               # [S, K, 3] cm
         rows = {"pred": [], "true": [], "held": [], "step": [], "enc": []}
         alpha_enc, alpha_roll, types, cubes = [], [], [], []
@@ -186,11 +192,11 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
                                                                      flat["step"], flat["enc"])}
 
         # -- ranking ----------------------------------------------------------------------------------
-        if ranking:
+        if opts.ranking:
             res["ranking"] = {}
-            for eps in eps_cm:
-                neg = demo_negatives(d, task, demos, eps, copies, max_tries, seed, simulate, goal_check_factory,
-                                     negatives_cache, workers)
+            for eps in opts.eps_cm:
+                neg = demo_negatives(d, task, demos, eps, opts.copies, opts.max_tries, opts.seed, opts.simulate,
+                                     goal_check_factory, opts.negatives_cache, opts.workers)
                 dists, motion, toward = [], [], []
                 for e, demo in enumerate(progress_iter(demos, desc=f"{task}: ranking at {eps:g} cm", unit=" demos",
                                               leave=False, disable=not progress)):
@@ -205,7 +211,7 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
                     mo, to = distance_parts(z_all[s[:1]], z_all[s[-1:]], zs[None, :, -1])       # [1, M] each
                     motion.append(mo[0])
                     toward.append(to[0])
-                empty = np.zeros((0, copies + 1))
+                empty = np.zeros((0, opts.copies + 1))
                 dist, motion, toward = (np.stack(x) if x else empty for x in (dists, motion, toward))
                 r = ranks_from_distances(dist)
                 pooled["dists"].setdefault(eps, []).append((task, dist))
@@ -218,8 +224,8 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
                                                 "motion": motion_diagnostics(motion, toward)}
 
         # -- attention read-out -----------------------------------------------------------------------
-        if alpha_enc and save:
-            res["attention"] = save_attention(run_dir, task, alpha_enc, alpha_roll, types, cubes, attention_demos)
+        if alpha_enc and opts.save:
+            res["attention"] = save_attention(run_dir, task, alpha_enc, alpha_roll, types, cubes, opts.attention_demos)
         results["tasks"][task] = res
 
     # -- pooled over the zero-shot tasks ------------------------------------------------------------------
@@ -238,7 +244,7 @@ def _evaluate_fwm(run_dir, data, *, probe_data, probe_states, probe_epochs, prob
                 "diagnostics": rank_diagnostics(d), "motion": motion_diagnostics(*mk[k])} for k, d in dk.items()}
     results["seconds"] = time.perf_counter() - t0
     results["cpu_seconds"] = cpu_seconds() - c0
-    if save:
+    if opts.save:
         atomic_write_text(run_dir / "eval.json", json.dumps(results, indent=2))
         append_jsonl(run_dir / "metrics.jsonl", {"eval": results})
     return results
@@ -258,12 +264,7 @@ def evaluate_options(cfg, train_cfg) -> dict:
     data = cfg.data or train_cfg.eval_data
     if not data:
         raise ActionbindError(f"no demo files: pass --data DEMOS.h5 [...] (the run {cfg.run} names none)")
-    return evaluate_fwm(cfg.run, data, probe_data=cfg.probe_data, probe_states=cfg.probe_states,
-                        probe_epochs=cfg.probe_epochs, probe_lr=cfg.probe_lr, probe_batch=cfg.probe_batch,
-                        probe_hidden=cfg.probe_hidden, ranking=cfg.ranking, eps_cm=cfg.eps_cm, copies=cfg.copies,
-                        max_tries=cfg.max_tries, simulate=cfg.simulate, attention_demos=cfg.attention_demos,
-                        seed=cfg.seed, weights=cfg.weights, batch=cfg.batch, device=cfg.device,
-                        negatives_cache=cfg.negatives_cache, workers=cfg.workers, save=cfg.save)
+    return evaluate_fwm_with(replace(cfg, data=tuple(data)))
 
 
 # -- attention files ---------------------------------------------------------------------------------------
