@@ -34,7 +34,7 @@ import argparse
 import torch
 from torch import nn
 
-from actionbind.bench import matmul_peak, model_config, time_interleaved, train_step_closure
+from actionbind.bench import encoder_kind, matmul_peak, model_config, time_interleaved, train_step_closure
 from actionbind.models import kernels
 from actionbind.models.encoders import Encoder
 from actionbind.models.fwm import ObjectEncoder
@@ -151,7 +151,7 @@ def main() -> None:
     tune_cpu_allocator()
     binding, slots, batch = STEPS[args.encoder]
     B = args.batch or batch
-    factored = args.encoder == "fwm"
+    factored = encoder_kind(args.encoder).name == "fwm"      # an encoder of the factored kind: per-object crops
     cfg = model_config(args.encoder, args.binding or binding, slots, args.layers)
     torch.manual_seed(0)
     compiled = kernels.compiled_kernels_available()
