@@ -32,8 +32,9 @@ def test_a_record_is_never_replaced(tmp_path):
     ({"seed": "0"}, "'seed' is '0'; expected a non-negative int"),
     ({"seed": True}, "'seed' is True"),
     ({"format_version": 99}, "format_version 99 is not one this actionbind reads"),
-    ({"eval": {"horizons": {"1": {"hits@1": "0.99"}}}}, r"eval.horizons.1.hits@1 is not a number"),
-    ({"eval": {"slot_correlation": "high"}}, "eval.slot_correlation is not a number"),
+    ({"eval": {"horizons": {"1": {"hits@1": "0.99"}}}}, r"eval.horizons.1.hits@1 is not a finite number"),
+    ({"eval": {"horizons": {"1": {"mrr": float("nan")}}}}, r"eval.horizons.1.mrr is not a finite number"),
+    ({"eval": {"slot_correlation": "high"}}, "eval.slot_correlation is not a finite number"),
 ])
 def test_a_malformed_record_is_one_line_naming_file_and_field(tmp_path, change, message):
     path = tmp_path / "shapes-hard" / "seed0.json"

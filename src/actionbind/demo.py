@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from actionbind import checkpoint, presets, zoo
+from actionbind import checkpoint, presets, validation, zoo
 from actionbind.data.collect import collect_gridworld
 from actionbind.evaluate.gridworld import evaluate
 from actionbind.report.tables import format_table
@@ -47,6 +47,12 @@ class DemoConfig:
     """Training numerics: auto (bf16 where the CPU is fast at it), fp32 or bf16."""
     workers: int = 2
     """Collection worker processes."""
+
+    def __post_init__(self):
+        validation.file_name(self, "workdir", "folder")
+        validation.positive(self, "train_episodes", "eval_episodes", "workers")
+        validation.non_negative(self, "seed", "epochs")
+        validation.choice(self, "precision", ("auto", "fp32", "bf16"))
 
 
 def run_demo(cfg: DemoConfig) -> dict:

@@ -32,6 +32,7 @@ A record holds (``format`` ``actionbind-result``, ``format_version`` 1):
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import time
@@ -130,12 +131,12 @@ def write_record(store: str | os.PathLike, record: dict[str, Any]) -> Path:
 
 
 def _bad_metric(value: Any, path: str = "") -> str | None:
-    """The dotted path of the first metric in an evaluation that is not a number (None when all are)."""
+    """The dotted path of the first metric in an evaluation that is not a finite number (None when all are)."""
     if isinstance(value, dict):
         for k, v in value.items():
             sub = f"{path}.{k}" if path else str(k)
             if _METRIC.match(str(k)) and not isinstance(v, (dict, list)):
-                if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)):
                     return sub
             elif (found := _bad_metric(v, sub)) is not None:
                 return found
@@ -165,7 +166,7 @@ def read_record(path: str | os.PathLike) -> dict[str, Any]:
                                   f"{kind.__name__}")
     bad = _bad_metric(rec["eval"])
     if bad is not None:
-        raise ActionbindError(f"{path}: eval.{bad} is not a number")
+        raise ActionbindError(f"{path}: eval.{bad} is not a finite number")
     if path.name != f"seed{rec['seed']}.json" or path.parent.name != rec["row"]:
         raise ActionbindError(f"{path}: holds row {rec['row']!r} seed {rec['seed']}, so it belongs at "
                               f"{rec['row']}/seed{rec['seed']}.json of a results store")

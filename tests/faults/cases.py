@@ -22,18 +22,20 @@ EVAL = ("eval", "runs/tiny", "--no-save", "--data", "data/eval.h5", "--negatives
 # -- checks of the workspace after a case ---------------------------------------------------------------------
 
 class nothing_left:
-    """No new entry appeared in ``folder`` during the case (a ``.partial``, a half-written output or run)."""
+    """No new entry appeared in ``folder`` during the case (a ``.partial``, a half-written output or run) but
+    the ``expected`` ones."""
 
-    def __init__(self, folder: str):
+    def __init__(self, folder: str, expected: tuple[str, ...] = ()):
         self.folder = folder
-        self.seen: set[str] = set()
+        self.seen: set[str] = set(expected)
+        self.expected = set(expected)
 
     def _names(self, ws: Path) -> set[str]:
         d = ws / self.folder
         return {p.name for p in d.iterdir()} if d.exists() else set()
 
     def before(self, ws: Path) -> None:
-        self.seen = self._names(ws)
+        self.seen = self._names(ws) | self.expected
 
     def __call__(self, ws: Path) -> str | None:
         new = sorted(self._names(ws) - self.seen)
@@ -194,8 +196,7 @@ def collect() -> list[Case]:
              check=nothing_left("out")),
         Case("collect/good", (*c, "out/good.h5", "--episodes", "3"), OK),
         Case("collect/kill-9-then-rerun", ("collect", "...", "kill -9", "rerun"), OK,
-             program=kill_collect_then_rerun("out/killed.h5"),
-             check=nothing_left("out")),
+             program=kill_collect_then_rerun("out/killed.h5"), check=nothing_left("out", ("killed.h5",))),
         Case("collect/while-output-locked", ("collect", "shapes-eval", "--out", "out/locked.h5"), E,
              program=while_locked("out/locked.h5.lock", "output out/locked.h5",
                                   ("collect", "shapes-eval", "--episodes", "2", "--out", "out/locked.h5"))),
@@ -399,10 +400,14 @@ def tools() -> list[Case]:
         Case("bench/kernels-bogus", (*b, "--kernels", "turbo"), E),
         Case("bench/precision-bogus", (*b, "--precision", "fp3"), E),
         Case("bench/device-bogus", (*b, "--device", "abacus"), E),
-        Case("bench/threads-0", (*b, "--threads", "0"), E),
+        Case("bench/threads-negative", (*b, "--threads", "-1"), E),
+        Case("bench/large-batch-0", (*b, "--large-batch", "0"), E),
+        Case("bench/eval-episodes-negative", (*b, "--eval-episodes", "-1"), E),
+        Case("bench/encoder-bogus", (*b, "--encoders", "huge"), E),
+        Case("bench/model-bogus", (*b, "--models", "telepathy"), E),
         Case("bench/unknown-flag", (*b, "--fast"), E),
         Case("ceiling/no-keep", ("ceiling", "data/eval.h5"), E),
-        Case("ceiling/keep-out-of-range", ("ceiling", "data/eval.h5", "--keep", "9"), E),
+        Case("ceiling/keep-out-of-range", ("ceiling", "data/eval.h5", "--keep", "99"), E),
         Case("ceiling/keep-negative", ("ceiling", "data/eval.h5", "--keep", "-1"), E),
         Case("ceiling/data-missing", ("ceiling", "data/nope.h5", "--keep", "0"), E),
         Case("ceiling/data-junk", ("ceiling", "data/junk.h5", "--keep", "0"), E),
@@ -414,7 +419,9 @@ def tools() -> list[Case]:
         Case("overlap/junk", ("overlap", "data/train.h5", "data/junk.h5"), E),
         Case("overlap/horizon-0", ("overlap", "data/train.h5", "data/eval.h5", "--horizons", "0"), E),
         Case("overlap/good", ("overlap", "data/train.h5", "data/eval.h5"), OK),
-        Case("demo/epochs-0", ("demo", "--epochs", "0"), E),
+        Case("demo/epochs-negative", ("demo", "--epochs", "-1"), E),
+        Case("demo/workers-0", ("demo", "--workers", "0"), E),
+        Case("demo/precision-bogus", ("demo", "--precision", "fp16"), E),
         Case("demo/unknown-flag", ("demo", "--turbo"), E),
     ]
 

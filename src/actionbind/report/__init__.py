@@ -138,6 +138,8 @@ def write_report(sources: Sequence[str], out: str = "docs/results.md", readme: s
     """Build the report of the records under ``sources`` into ``out`` (figures in ``<out stem>/``)."""
     from actionbind.results import load_records
 
+    if readme and not Path(readme).is_file():          # before the minutes the figures take
+        raise ActionbindError(f"--readme {readme}: no such file")
     records = load_records(sources)
     out_path = Path(out)
     if out_path.is_dir():
