@@ -53,7 +53,7 @@ def measure_preset(name: str, steps: int) -> dict:
     from actionbind.data import training_set
     from actionbind.kinds import spec_for
     from actionbind.models import build_model
-    from actionbind.models.kernels import resolve_kernels, set_kernels
+    from actionbind.kernels import resolve_kernels, set_kernels
     from actionbind.precision import resolve_precision, tune_cpu_allocator
     from actionbind.train import train_step
 

@@ -10,7 +10,7 @@ and the activations on their bf16 outputs):
   (13 activation-sized reads and writes) and the fewest a fused pass could move (8);
 - the whole CNN forward and backward, and the whole training step (``bench.train_step_closure``);
 and measures the matmul peak and the copy bandwidth. Where ``torch.compile`` can build CPU kernels, each pair and
-the whole CNN are also timed with the fused BatchNorm + activation kernels (``models/kernels/batchnorm.py``), as
+the whole CNN are also timed with the fused BatchNorm + activation kernels (``kernels/batchnorm.py``), as
 training with compiled kernels runs them, and the step with compiled kernels beside the eager one.
 The lower bound printed at the end is: every convolution
 at the matmul peak plus the fused BatchNorm + activation traffic at the copy bandwidth, times the two encoder
@@ -35,10 +35,10 @@ import torch
 from torch import nn
 
 from actionbind.bench import matmul_peak, model_config, time_interleaved, train_step_closure
-from actionbind.models import kernels
+from actionbind import kernels
 from actionbind.models.encoders import Encoder
 from actionbind.models.fwm import ObjectEncoder
-from actionbind.models.kernels import batchnorm
+from actionbind.kernels import batchnorm
 from actionbind.precision import autocast, tune_cpu_allocator
 
 # reads + writes of activation-sized tensors by BatchNorm + activation, forward and backward

@@ -21,7 +21,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 
 from actionbind.bench import time_interleaved, train_step_closure
 from actionbind.config import ModelConfig
-from actionbind.models.kernels import resolve_kernels
+from actionbind.kernels import resolve_kernels
 from actionbind.precision import resolve_precision, tune_cpu_allocator
 
 MATMULS = ("mm", "addmm", "bmm")

@@ -6,7 +6,7 @@ import torch
 from safetensors.torch import load_file
 
 from actionbind import train as train_mod
-from actionbind.models import kernels
+from actionbind import kernels
 from actionbind.config import ModelConfig, TrainConfig
 from actionbind.errors import ActionbindError
 from actionbind.evaluate.gridworld import evaluate

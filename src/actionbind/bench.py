@@ -36,7 +36,7 @@ from actionbind.config import FWMConfig, ModelConfig, TrainConfig
 from actionbind.errors import ActionbindError
 from actionbind.kinds import KINDS, ModelSpec, binding_names, spec_for
 from actionbind.models import build_model
-from actionbind.models.kernels import resolve_kernels, set_kernels
+from actionbind.kernels import resolve_kernels, set_kernels
 from actionbind.precision import cpu_allocator_tuning, resolve_device, resolve_precision
 from actionbind.train import train_step
 

@@ -29,7 +29,7 @@ from actionbind.data.hdf5 import content_digest
 from actionbind.errors import ActionbindError
 from actionbind.kinds import spec_for
 from actionbind.models import build_model
-from actionbind.models.kernels import resolve_kernels, set_kernels
+from actionbind.kernels import resolve_kernels, set_kernels
 from actionbind.models.loss import contrastive_loss, energy_norm
 from actionbind.precision import autocast, cpu_allocator_tuning, resolve_device, resolve_precision
 from actionbind import checkpoint, interrupt, runs

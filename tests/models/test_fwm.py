@@ -9,7 +9,7 @@ from actionbind.data.pickplace.datasets import factored_batch
 from actionbind.envs.pickplace.observe import coord_table, factored_state
 from actionbind.errors import ActionbindError
 from actionbind.models.fwm import FactoredWorldModel
-from actionbind.models.kernels import set_kernels
+from actionbind.kernels import set_kernels
 from actionbind.models.loss import contrastive_loss, energy_norm
 
 

@@ -5,7 +5,7 @@ import torch
 
 from actionbind.config import ModelConfig
 from actionbind.models.encoders import Encoder
-from actionbind.models.kernels import set_kernels
+from actionbind.kernels import set_kernels
 from actionbind.models.loss import contrastive_loss, energy_norm
 from actionbind.models.world_model import WorldModel
 from actionbind.precision import autocast

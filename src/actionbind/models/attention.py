@@ -16,7 +16,7 @@ import math
 import torch
 from torch import nn
 
-from actionbind.models.kernels import mlp as kmlp
+from actionbind.kernels import mlp as kmlp
 from actionbind.models.layers import full_precision, mlp
 
 

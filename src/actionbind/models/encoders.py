@@ -11,8 +11,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from actionbind.models import kernels
-from actionbind.models.kernels import batchnorm, edge, mlp as kmlp
+from actionbind import kernels
+from actionbind.kernels import batchnorm, edge, mlp as kmlp
 from actionbind.models.layers import mlp
 from actionbind.precision import compute_dtype
 

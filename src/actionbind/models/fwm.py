@@ -30,8 +30,8 @@ from torch.nn import functional as F
 
 from actionbind.config import FWMConfig
 from actionbind.kinds import get_binding
-from actionbind.models import kernels
-from actionbind.models.kernels import edge, factored
+from actionbind import kernels
+from actionbind.kernels import edge, factored
 from actionbind.models.layers import full_precision, init_conv_xavier, mlp1
 from actionbind.precision import compute_dtype
 
@@ -142,7 +142,7 @@ class GNNLayer(nn.Module):
         broadcast add, LayerNorm and ReLU (in fp32 under autocast, receiver-major as :attr:`recv`). At K = 6 the
         edge MLP's matmuls, most of the GNN's FLOPs (4 GFLOP a forward pass per layer at batch 256), shrink
         5-fold. With compiled kernels, training batches run that per-edge work as
-        :class:`~actionbind.models.kernels.factored.EdgeNormSum`, which writes no edge-sized tensor forward.
+        :class:`~actionbind.kernels.factored.EdgeNormSum`, which writes no edge-sized tensor forward.
         """
         B, K, Dz = y.shape
         if self.kernels == "reference":

@@ -26,8 +26,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from actionbind.models import kernels
-from actionbind.models.kernels import edge, mlp as kmlp
+from actionbind import kernels
+from actionbind.kernels import edge, mlp as kmlp
 from actionbind.models.layers import full_precision, mlp
 from actionbind.precision import compute_dtype
 

@@ -35,7 +35,7 @@ def contrastive_loss(model: WorldModel | FactoredWorldModel, obs: torch.Tensor, 
                      joint: bool = False) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Loss and its parts for one batch. o_t and o_t+1 are encoded in two passes, each with its own BatchNorm
     batch statistics, or with ``joint`` in one pass over both. The model's kernels (reference, eager, compiled:
-    :func:`actionbind.models.kernels.set_kernels`) decide which computation runs."""
+    :func:`actionbind.kernels.set_kernels`) decide which computation runs."""
     norm = energy_norm(sigma)
     if joint:
         z, z_next = model.encode(torch.cat([obs, next_obs])).split(len(obs))  # [B, K, D] each

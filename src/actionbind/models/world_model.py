@@ -2,7 +2,7 @@
 
 An encoder turns an image into K slot embeddings; a transition GNN predicts each slot's change from the slots
 and the per-slot action rows that the binding (:mod:`actionbind.models.bindings`) provides. With
-``kernels = "reference"`` (:func:`actionbind.models.kernels.set_kernels`) every part runs the original code's
+``kernels = "reference"`` (:func:`actionbind.kernels.set_kernels`) every part runs the original code's
 structure; otherwise the fast paths, which the tests check against it.
 """
 
@@ -13,7 +13,7 @@ from torch import nn
 
 from actionbind.config import ModelConfig
 from actionbind.kinds import get_binding
-from actionbind.models import kernels
+from actionbind import kernels
 from actionbind.models.encoders import Encoder
 from actionbind.models.gnn import TransitionGNN
 from actionbind.models.layers import init_conv_xavier

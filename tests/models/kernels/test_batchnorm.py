@@ -5,8 +5,8 @@ import pytest
 import torch
 from torch import nn
 
-from actionbind.models import kernels
-from actionbind.models.kernels import batchnorm as kbn
+from actionbind import kernels
+from actionbind.kernels import batchnorm as kbn
 from actionbind.models.loss import contrastive_loss
 from tests.models.kernels.test_edge import needs_compiler, rel
 from tests.models.test_models import batch, make

@@ -6,8 +6,8 @@ import torch
 
 from actionbind.config import ModelConfig
 from actionbind.errors import ActionbindError
-from actionbind.models import kernels
-from actionbind.models.kernels import edge, mlp as kmlp
+from actionbind import kernels
+from actionbind.kernels import edge, mlp as kmlp
 from actionbind.models.attention import ActionAttention
 from actionbind.models.gnn import TransitionGNN
 from actionbind.models.loss import contrastive_loss

@@ -6,9 +6,9 @@ import torch
 
 from actionbind.config import FWMConfig
 from actionbind.kinds import spec_for
-from actionbind.models import kernels
+from actionbind import kernels
 from actionbind.models.fwm import FactoredWorldModel, GNNLayer
-from actionbind.models.kernels import factored
+from actionbind.kernels import factored
 from actionbind.models.loss import contrastive_loss
 from tests.models.test_fwm import _gnn_outputs, inputs
 

@@ -3,8 +3,8 @@
 import pytest
 import torch
 
-from actionbind.models import kernels as switch
-from actionbind.models.kernels import mlp as kmlp
+from actionbind import kernels as switch
+from actionbind.kernels import mlp as kmlp
 from tests.models.kernels.test_edge import needs_compiler, perturbed_gnn, rel
 
 

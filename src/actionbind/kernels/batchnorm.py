@@ -1,5 +1,5 @@
 """Training-mode BatchNorm + ReLU / LeakyReLU as compiled CPU kernels, for the medium (Atari) and large (Cubes)
-encoders' 50 x 50 activations (the switch is :mod:`actionbind.models.kernels`).
+encoders' 50 x 50 activations (the switch is :mod:`actionbind.kernels`).
 
 At batch 256 a Cubes activation is [256, 32, 50, 50]: 41 MB in bf16. Eager PyTorch makes about 13 passes over
 such a tensor for one BatchNorm + activation with their backwards (statistics, normalise, activation, its
@@ -27,7 +27,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from actionbind.models.kernels import compiled
+from actionbind.kernels import compiled
 
 
 def block_rows(M: int) -> int:

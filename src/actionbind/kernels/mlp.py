@@ -19,9 +19,9 @@ import math
 
 import torch
 
-from actionbind.models import kernels as switch
-from actionbind.models.kernels import compiled, use_compiled
-from actionbind.models.kernels.layernorm import ln_input_grad, ln_stats, xhat_mask
+from actionbind import kernels as switch
+from actionbind.kernels import compiled, use_compiled
+from actionbind.kernels.layernorm import ln_input_grad, ln_stats, xhat_mask
 from actionbind.precision import compute_dtype
 
 

@@ -1,5 +1,5 @@
 """Compiled CPU kernels for C-SWM's edge MLP (Kipf et al., 2020, §2.2) and the small encoder's patch gather,
-made by ``torch.compile`` (the switch is :mod:`actionbind.models.kernels`; the other MLPs' kernels are in
+made by ``torch.compile`` (the switch is :mod:`actionbind.kernels`; the other MLPs' kernels are in
 :mod:`.mlp`).
 
 The edge MLP runs on all K(K-1) ordered slot pairs: at batch 1024 and K = 5 its hidden tensors are
@@ -24,15 +24,15 @@ the sum over senders is a sum over dim 1 and the sender gradient a sum of K-1 ro
 Maths and parameters are those of :meth:`TransitionGNN.edge_hidden_sum`'s eager path, which stays the
 reference (tests compare losses and gradients). Statistics run in fp32 whatever the compute dtype.
 
-Batches under :data:`~actionbind.models.kernels.MIN_EDGES` edges stay eager.
+Batches under :data:`~actionbind.kernels.MIN_EDGES` edges stay eager.
 """
 
 from __future__ import annotations
 
 import torch
 
-from actionbind.models.kernels import compiled
-from actionbind.models.kernels.layernorm import (ln_input_grad, ln_relu_bias_grad_parts, ln_relu_weight_grad_parts,
+from actionbind.kernels import compiled
+from actionbind.kernels.layernorm import (ln_input_grad, ln_relu_bias_grad_parts, ln_relu_weight_grad_parts,
                                                  ln_stats, recv_send_sums, xhat_mask)
 
 

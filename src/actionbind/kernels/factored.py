@@ -1,6 +1,6 @@
 """Compiled CPU kernel for the factored world model's per-edge work (``actionbind.models.fwm``,
 :meth:`GNNLayer.aggregate`; FWM, Biza et al., 2022b, §III), made by ``torch.compile`` (the switch is
-:mod:`actionbind.models.kernels`).
+:mod:`actionbind.kernels`).
 
 The factored GNN's fast path moves both Linears of the edge MLP off the K(K-1) edges, so what stays per edge is
 ``relu(LN(R_i + S_j))`` summed over senders j != i, with R and S the first Linear's receiver and sender halves
@@ -19,7 +19,7 @@ and write one backward (the pre-activation gradient, from which the receiver and
 
 Edges are stored sender-shift-major, [B, S = K-1, K, H] (:func:`.edge.shift_senders`): edge (s, i) goes from slot
 (i + s + 1) % K to slot i. The eager path stays the reference (tests compare outputs and gradients); only the
-order of the sum over senders differs. Batches under :data:`~actionbind.models.kernels.MIN_FWM_EDGES` edges stay
+order of the sum over senders differs. Batches under :data:`~actionbind.kernels.MIN_FWM_EDGES` edges stay
 eager.
 """
 
@@ -27,8 +27,8 @@ from __future__ import annotations
 
 import torch
 
-from actionbind.models.kernels import compiled
-from actionbind.models.kernels.layernorm import (ln_input_grad, ln_relu_bias_grad_parts, ln_relu_weight_grad_parts,
+from actionbind.kernels import compiled
+from actionbind.kernels.layernorm import (ln_input_grad, ln_relu_bias_grad_parts, ln_relu_weight_grad_parts,
                                                  ln_stats, recv_send_sums, xhat_mask)
 from actionbind.models.layers import full_precision
 
