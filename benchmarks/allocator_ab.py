@@ -53,7 +53,7 @@ def measure_preset(name: str, steps: int) -> dict:
     from actionbind.data import training_set
     from actionbind.kinds import spec_for
     from actionbind.models import build_model
-    from actionbind.kernels import resolve_kernels, set_kernels
+    from actionbind.kernels import set_kernels, training_kernels
     from actionbind.precision import resolve_precision, tune_cpu_allocator
     from actionbind.train import train_step
 
@@ -64,8 +64,7 @@ def measure_preset(name: str, steps: int) -> dict:
     data = training_set(cfg, device)
     torch.manual_seed(0)
     model = build_model(cfg)
-    wanted = cfg.kernels if cfg.kernels != "auto" or model.kernels_engage(cfg.batch_size) else "eager"
-    kernels = resolve_kernels(wanted, device, spec_for(cfg.model.kind).compiled_kernels)
+    kernels = training_kernels(cfg.kernels, model, cfg.batch_size, device, spec_for(cfg.model.kind).compiled_kernels)
     set_kernels(model, kernels)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, fused=True)
     scaler = torch.amp.GradScaler("cuda", enabled=False)

@@ -39,6 +39,7 @@ from actionbind import kernels
 from actionbind.models.encoders import Encoder
 from actionbind.models.fwm import ObjectEncoder
 from actionbind.kernels import batchnorm
+from actionbind.kernels.cswm import fused_cnn
 from actionbind.precision import autocast, tune_cpu_allocator
 
 # reads + writes of activation-sized tensors by BatchNorm + activation, forward and backward
@@ -191,7 +192,8 @@ def main() -> None:
         with autocast(CPU, prec):
             out = run(frames)
         out.backward(torch.ones_like(out))
-    times = time_interleaved({"eager": cnn_pass, **({"fused": lambda: cnn_pass(enc.fused_cnn)} if fused else {})},
+    fused_pass = {"fused": lambda: cnn_pass(lambda x: fused_cnn(enc.cnn, x))} if fused else {}
+    times = time_interleaved({"eager": cnn_pass, **fused_pass},
                              {"eager": args.reps, "fused": args.reps})
     cnn_s = times["eager"]
     conv_flop = sum(c["fwd_flop"] + c["bwd_flop"] for c in convs)

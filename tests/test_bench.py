@@ -58,11 +58,12 @@ def test_speedups_pair_each_fast_row_with_its_reference():
 def test_medium_encoder_step_is_the_atari_model(slots):
     """The medium (Atari) rows train the Atari presets' model: 6 x 50 x 50 frame pairs, K slots, D = 4 and
     one-hot actions of 6."""
-    from actionbind.bench import _batch, label, model_config
+    from actionbind.bench import label, model_config
+    from actionbind.bench_kinds import cswm_batch
 
     cfg = model_config("medium", "hard", slots)
     assert (cfg.encoder, cfg.in_channels, cfg.num_slots, cfg.embed_dim, cfg.action_dim) == ("medium", 6, slots, 4, 6)
-    obs, a, nxt, _ = _batch(cfg, 8)
+    obs, a, nxt, _ = cswm_batch(cfg, 8)
     assert obs.shape == nxt.shape == (8, 6, 50, 50) and obs.dtype == torch.uint8
     assert torch.equal(a.sum(1), torch.ones(8)) and a.shape == (8, 6)
     step, flops = train_step_closure(cfg, 8, "fp32", "eager")
@@ -91,13 +92,13 @@ def test_fwm_rows_per_depth_pair_with_their_own_reference():
 
 def test_fwm_batch_has_the_training_layout():
     """The bench feeds the factored model channels-last views, as ``factored_batch`` builds them in training."""
-    from actionbind.bench import _fwm_batch
+    from actionbind.bench_kinds import fwm_batch
     from actionbind.config import FWMConfig
     from actionbind.data.pickplace.datasets import factored_batch
     from actionbind.envs.pickplace.observe import coord_table
 
     cfg = FWMConfig()
-    obs, a, nxt, perm = _fwm_batch(cfg, 3)
+    obs, a, nxt, perm = fwm_batch(cfg, 3)
     crops = torch.zeros(3, 6, 2, 3, 18, 18, dtype=torch.uint8)
     boxes = torch.tensor([0, 18, 0, 18]).expand(3, 6, 2, 4)
     train = factored_batch(crops, boxes, torch.zeros(3, 6, dtype=torch.bool), torch.from_numpy(np.array(coord_table())))

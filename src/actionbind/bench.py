@@ -32,11 +32,12 @@ from pathlib import Path
 import torch
 
 from actionbind import interrupt
+from actionbind.bench_kinds import KindBench
 from actionbind.config import FWMConfig, ModelConfig, TrainConfig
 from actionbind.errors import ActionbindError
 from actionbind.kinds import KINDS, ModelSpec, binding_names, spec_for
 from actionbind.models import build_model
-from actionbind.kernels import resolve_kernels, set_kernels
+from actionbind.kernels import fused_optimizer, resolve_kernels, set_kernels
 from actionbind.precision import cpu_allocator_tuning, resolve_device, resolve_precision
 from actionbind.train import train_step
 
@@ -123,7 +124,7 @@ def model_config(encoder: str, binding: str, slots: int = 5, layers: int | None 
     return bench_of(encoder).model(encoder, binding, slots, layers)
 
 
-def bench_of(encoder: str) -> "KindBench":
+def bench_of(encoder: str) -> KindBench:
     """The :class:`KindBench` of the encoder's model kind."""
     return encoder_kind(encoder).load("bench")
 
@@ -137,93 +138,18 @@ def encoder_kind(encoder: str) -> ModelSpec:
     raise ActionbindError(f"--encoders: unknown encoder {encoder!r}; known: {', '.join(known)}")
 
 
-def _batch(cfg: ModelConfig, B: int):
-    """uint8 frames, as the training loop feeds the C-SWM encoders; one-hot actions of 6 (Atari) or the
-    grid worlds' three one-hot groups (5 + 5 + 4)."""
-    g = torch.Generator().manual_seed(0)
-    obs = torch.randint(0, 256, (B, cfg.in_channels, 50, 50), generator=g, dtype=torch.uint8)
-    nxt = torch.randint(0, 256, (B, cfg.in_channels, 50, 50), generator=g, dtype=torch.uint8)
-    a = torch.zeros(B, cfg.action_dim)
-    r = torch.arange(B)
-    if cfg.action_dim == 6:
-        a[r, torch.randint(0, 6, (B,), generator=g)] = 1
-    else:
-        a[r, torch.randint(0, 5, (B,), generator=g)] = 1
-        a[r, 5 + torch.randint(0, 5, (B,), generator=g)] = 1
-        a[r, 10 + torch.randint(0, 4, (B,), generator=g)] = 1
-    return obs, a, nxt, torch.randperm(B, generator=g)
-
-
-def _fwm_batch(cfg: FWMConfig, B: int):
-    """Random factored states in the layout training feeds the model: channels-last views [B, K, C, n, n] of
-    [B, K, n, n, C], as :func:`actionbind.data.pickplace.datasets.factored_batch` builds them (an NCHW input
-    would add a transposing copy, about 10 ms a pass at batch 256, that training never makes)."""
-    g = torch.Generator().manual_seed(0)
-    shape = (B, cfg.num_slots, cfg.crop_size, cfg.crop_size, cfg.in_channels)
-    obs, nxt = (torch.rand(shape, generator=g).permute(0, 1, 4, 2, 3) for _ in range(2))
-    return obs, torch.rand(B, cfg.action_dim, generator=g) * 2 - 1, nxt, torch.randperm(B, generator=g)
-
-
-@dataclass(frozen=True)
-class KindBench:
-    """How ``actionbind bench`` builds, feeds and trains the models of one model kind (its spec's ``bench``)."""
-
-    cases: Callable[[BenchConfig, str], list[tuple[int, int | None]]]
-    """(bench config, encoder) -> (slots, GNN layers or None) of every model timed; rows carry ``layers`` when
-    it is not None."""
-    model: Callable[[str, str, int, int | None], ModelConfig | FWMConfig]
-    """(encoder, binding, slots, layers) -> the model config."""
-    batch: Callable[[ModelConfig | FWMConfig, int], tuple[torch.Tensor, ...]]
-    """(model config, B) -> (obs, action, next_obs, negatives' permutation) as training feeds the model."""
-    batch_size: Callable[[BenchConfig, str], int]
-    """(bench config, encoder) -> the batch size of its steps."""
-    hinge: str
-    """The hinge mode of the training step (``TrainConfig.hinge_mode``)."""
-
-
-def _cswm_cases(cfg: BenchConfig, encoder: str) -> list[tuple[int, int | None]]:
-    return [(k, None) for k in (cfg.atari_slots if encoder == "medium" else (5,))]   # K per Atari game
-
-
-def _cswm_model(encoder: str, binding: str, slots: int, layers: int | None) -> ModelConfig:
-    if encoder == "medium":
-        return ModelConfig(binding=binding, encoder="medium", in_channels=6, num_slots=slots, embed_dim=4,
-                           action_dim=6)
-    return ModelConfig(binding=binding, encoder=encoder)
-
-
-def _cswm_batch_size(cfg: BenchConfig, encoder: str) -> int:
-    return cfg.large_batch if encoder == "large" else cfg.batch
-
-
-def _fwm_cases(cfg: BenchConfig, encoder: str) -> list[tuple[int, int | None]]:
-    return [(5, n) for n in cfg.fwm_layers]                 # K = 6 objects whatever ``slots`` says
-
-
-def _fwm_model(encoder: str, binding: str, slots: int, layers: int | None) -> FWMConfig:
-    return FWMConfig(binding=binding, layers=layers or 1)
-
-
-CSWM_BENCH = KindBench(cases=_cswm_cases, model=_cswm_model, batch=_batch, batch_size=_cswm_batch_size,
-                       hinge="per_slot")
-"""The image models: one per encoder, the medium (Atari) one per slot count of ``atari_slots``."""
-
-FWM_BENCH = KindBench(cases=_fwm_cases, model=_fwm_model, batch=_fwm_batch,
-                      batch_size=lambda cfg, encoder: cfg.large_batch, hinge="slot_mean")
-"""The factored model: one per GNN depth of ``fwm_layers``, at the large batch."""
-
 
 def train_step_closure(cfg: ModelConfig | FWMConfig, B: int, precision: str, kernels: str = "eager",
                        device: torch.device = torch.device("cpu")) -> tuple[Callable[[], None], int]:
     """One configuration's training step (:func:`actionbind.train.train_step`, as ``actionbind train`` runs it;
-    ``kernels`` reference: the original structure with unfused Adam) as a closure that returns once the device
+    ``kernels`` reference: the plain computation with unfused Adam) as a closure that returns once the device
     is done, and its FLOPs per step."""
     from torch.utils.flop_counter import FlopCounterMode
 
     torch.manual_seed(0)
     kind = spec_for(cfg.kind).load("bench")
     model = set_kernels(build_model(cfg).to(device), kernels)
-    opt = torch.optim.Adam(model.parameters(), lr=5e-4, fused=kernels != "reference")
+    opt = torch.optim.Adam(model.parameters(), lr=5e-4, fused=fused_optimizer(kernels))
     scaler = torch.amp.GradScaler(device.type, enabled=precision == "fp16")
     obs, a, nxt, perm = (t.to(device) for t in kind.batch(cfg, B))
     mode = kind.hinge

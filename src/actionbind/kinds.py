@@ -70,7 +70,7 @@ class ModelSpec:
     bench_encoders: tuple[str, ...]
     """The names of ``actionbind bench --encoders`` whose models are of this kind."""
     bench: str
-    """Entry point of the :class:`actionbind.bench.KindBench` that builds and feeds those models."""
+    """Entry point of the :class:`actionbind.bench_kinds.KindBench` that builds and feeds those models."""
 
     def load(self, field: str) -> Any:
         """The object the entry-point field ``field`` names, e.g. ``spec.load("model")``."""
@@ -87,7 +87,7 @@ KINDS: dict[str, ModelSpec] = {s.name: s for s in (
         evaluate_run="actionbind.evaluate.gridworld:evaluate_training_run", eval_config="actionbind.config:EvalConfig",
         evaluate="actionbind.evaluate.gridworld:evaluate_options",
         format_result="actionbind.report.tables:format_eval", api_input="actionbind.api:image_input",
-        bench_encoders=("small", "medium", "large"), bench="actionbind.bench:CSWM_BENCH"),
+        bench_encoders=("small", "medium", "large"), bench="actionbind.bench_kinds:CSWM_BENCH"),
     ModelSpec(
         name="fwm", doc="factored world model of the pick-and-place benchmark (one crop per object)",
         config="actionbind.config:FWMConfig", legacy_key="fwm",
@@ -97,7 +97,7 @@ KINDS: dict[str, ModelSpec] = {s.name: s for s in (
         evaluate_run="actionbind.evaluate.pickplace:evaluate_training_run",
         eval_config="actionbind.config:FWMEvalConfig", evaluate="actionbind.evaluate.pickplace:evaluate_options",
         format_result="actionbind.report.tables:format_fwm", api_input="actionbind.api:factored_input",
-        bench_encoders=("fwm",), bench="actionbind.bench:FWM_BENCH"),
+        bench_encoders=("fwm",), bench="actionbind.bench_kinds:FWM_BENCH"),
 )}
 """The model kinds by name."""
 

@@ -29,7 +29,7 @@ from actionbind.data.hdf5 import content_digest
 from actionbind.errors import ActionbindError
 from actionbind.kinds import spec_for
 from actionbind.models import build_model
-from actionbind.kernels import resolve_kernels, set_kernels
+from actionbind.kernels import set_kernels, training_kernels
 from actionbind.models.loss import contrastive_loss, energy_norm
 from actionbind.precision import autocast, cpu_allocator_tuning, resolve_device, resolve_precision
 from actionbind import checkpoint, interrupt, runs
@@ -165,9 +165,7 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
     # -- model, optimiser, RNG -----------------------------------------------------------------------
     seed_everything(cfg.seed)
     model = build_model(cfg).to(device)
-    # auto: compile only where some kernel would engage (no compiler probe for small batches)
-    wanted = cfg.kernels if cfg.kernels != "auto" or model.kernels_engage(cfg.batch_size) else "eager"
-    kernels = resolve_kernels(wanted, device, spec_for(cfg.model.kind).compiled_kernels)
+    kernels = training_kernels(cfg.kernels, model, cfg.batch_size, device, spec_for(cfg.model.kind).compiled_kernels)
     set_kernels(model, kernels)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), eps=1e-8, fused=True)
     scaler = torch.amp.GradScaler("cuda", enabled=precision == "fp16")

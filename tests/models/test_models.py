@@ -143,7 +143,7 @@ def test_hard_expectation_equals_explicit_loop_over_slot_choices():
     for mslot in range(K):          # action to slot m only, one full GNN pass per choice
         rows = torch.zeros(len(z), K, 14, dtype=torch.float64)
         rows[:, mslot] = a
-        pred = z + m.gnn.reference(z, rows)
+        pred = z + m.gnn(z, rows)
         expected += alpha[:, mslot] * energy_norm(0.5) * (pred - z_next).pow(2).sum(-1).mean(-1)
     got = m.positive_energy(z, a, z_next, energy_norm(0.5))
     torch.testing.assert_close(got, expected, rtol=1e-10, atol=1e-12)
@@ -169,7 +169,7 @@ def test_hard_inference_uses_argmax_slot_recomputed_each_step():
         mslot = m.attention_weights(expected, actions[:, t]).argmax(-1)
         rows = torch.zeros(len(z), 5, 14, dtype=torch.float64)
         rows[torch.arange(len(z)), mslot] = actions[:, t]
-        expected = expected + m.gnn.reference(expected, rows)
+        expected = expected + m.gnn(expected, rows)
     torch.testing.assert_close(m.rollout(z, actions), expected)
 
 
@@ -178,7 +178,7 @@ def test_copy_baseline_gives_every_slot_the_action():
     obs, a, _, _ = batch(cfg, dtype=torch.float64)
     z = m.encode(obs)
     rows = a[:, None].expand(-1, 5, -1)
-    torch.testing.assert_close(m.step(z, a), z + m.gnn.reference(z, rows))
+    torch.testing.assert_close(m.step(z, a), z + m.gnn(z, rows))
 
 
 def test_single_slot_model_has_no_edges():

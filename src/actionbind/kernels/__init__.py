@@ -1,6 +1,9 @@
-"""Which computation a model's modules run, and the compiled CPU kernels behind the fastest one.
+"""The fast implementations of the world models, the switch between them and the plain computation, and the
+compiled CPU kernels behind the fastest one.
 
-Every module with a fast path carries a ``kernels`` attribute, set for a whole model by :func:`set_kernels`:
+The model files (:mod:`actionbind.models`) hold only the plain computation. Every module with a fast form
+carries a ``kernels`` attribute, set for a whole model by :func:`set_kernels`, and asks :func:`implementation`
+(:mod:`.dispatch`) at each call site which computation runs:
 
 * ``reference``: the original code's structure (plain Conv2d encoders, the edge list with a scatter-add, the
   key MLP as written, hard attention as K full GNN passes), kept as the twin the fast paths are tested against;
@@ -11,8 +14,9 @@ Every module with a fast path carries a ``kernels`` attribute, set for a whole m
   encoders' BatchNorm + activation pairs; :mod:`.factored`: the factored model's per-edge LayerNorm, ReLU and
   sum over senders). Smaller inputs, inference and CUDA stay eager.
 
-Compilation needs a C++ compiler: :func:`resolve_kernels` probes once and falls back to eager kernels where
-it fails. Shapes are static, so each new batch shape compiles once (cached on disk by Inductor).
+The fast forms live in :mod:`.cswm` (the image models' encoder, attention and transition), :mod:`.bindings`
+(each binding's) and :mod:`.fwm` (the factored model's). Compilation needs a C++ compiler: :func:`resolve_kernels`
+probes once and falls back to eager kernels where it fails. Shapes are static, so each new batch shape compiles once (cached on disk by Inductor).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import warnings
 import torch
 
 from actionbind.errors import ActionbindError
+from actionbind.kernels.dispatch import fast_form, implementation, register  # noqa: F401 (the API)
 
 KERNELS = ("reference", "eager", "compiled")
 MIN_EDGES = 8192
@@ -110,6 +115,25 @@ def engages(batch: int, num_slots: int, patch_encoder: bool = True, bn_pixels: i
     activations its fused BatchNorm + activation pairs run on, 0 if it has none)."""
     return ((patch_encoder and batch >= MIN_PATCH_BATCH) or batch * num_slots >= MIN_MLP_ROWS
             or batch * num_slots * (num_slots - 1) >= MIN_EDGES or batch * bn_pixels >= MIN_BN_ROWS)
+
+
+def engages_factored(batch: int, num_slots: int) -> bool:
+    """Whether a factored-model training batch of this size reaches the compiled edge kernel's threshold."""
+    return num_slots > 1 and batch * num_slots * (num_slots - 1) >= MIN_FWM_EDGES
+
+
+def training_kernels(requested: str, model: torch.nn.Module, batch: int, device: torch.device,
+                     has_compiled: bool = True) -> str:
+    """The kernels a training run at ``batch`` uses (:func:`resolve_kernels`); ``auto`` asks for compiled ones only
+    where one would engage (``model.kernels_engage(batch)``), so small batches never probe the compiler."""
+    wanted = requested if requested != "auto" or model.kernels_engage(batch) else "eager"
+    return resolve_kernels(wanted, device, has_compiled)
+
+
+def fused_optimizer(kernels: str) -> bool:
+    """Whether Adam runs fused (one kernel over all parameters) under ``kernels``: the reference keeps the
+    original code's per-parameter Adam."""
+    return kernels != "reference"
 
 
 def set_kernels(model: torch.nn.Module, kernels: str) -> torch.nn.Module:

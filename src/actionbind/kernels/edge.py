@@ -21,13 +21,15 @@ these shapes.
 
 Edges are stored sender-shift-major, [B, S=K-1, K, H]: edge (s, i) goes from slot (i + s + 1) % K to slot i, so
 the sum over senders is a sum over dim 1 and the sender gradient a sum of K-1 rolled slices; both fuse.
-Maths and parameters are those of :meth:`TransitionGNN.edge_hidden_sum`'s eager path, which stays the
+Maths and parameters are those of :func:`.cswm.edge_hidden_sum`'s eager path, which stays the
 reference (tests compare losses and gradients). Statistics run in fp32 whatever the compute dtype.
 
 Batches under :data:`~actionbind.kernels.MIN_EDGES` edges stay eager.
 """
 
 from __future__ import annotations
+
+import functools
 
 import torch
 
@@ -93,6 +95,12 @@ def patches(obs: torch.Tensor, k: int, dtype: torch.dtype) -> torch.Tensor:
 def shift_senders(K: int, device: torch.device | None = None) -> torch.Tensor:
     """Sender of each edge in the [S, K] layout, flattened: edge (s, i) comes from slot (i + s + 1) % K."""
     return torch.tensor([(i + s + 1) % K for s in range(K - 1) for i in range(K)], device=device)
+
+
+@functools.cache
+def shift_layout(K: int, device: torch.device) -> torch.Tensor:
+    """:func:`shift_senders` on ``device``, built once per (K, device) and shared (never written to)."""
+    return shift_senders(K, device)
 
 
 class EdgeHiddenSum(torch.autograd.Function):

@@ -22,6 +22,7 @@ import torch
 from actionbind import kernels as switch
 from actionbind.kernels import compiled, use_compiled
 from actionbind.kernels.layernorm import ln_input_grad, ln_stats, xhat_mask
+from actionbind.models.layers import MLP
 from actionbind.precision import compute_dtype
 
 
@@ -141,12 +142,12 @@ class MLPHidden(torch.autograd.Function):
         return d_pre, d_w2, d_b2.sum(0), d_gamma.sum(0), d_beta.sum(0), None, None, None
 
 
-def mlp_hidden(mlp: torch.nn.Sequential, pre: torch.Tensor, kernels: str, full: bool = False) -> torch.Tensor:
-    """``relu(LN(lin2(relu(pre))))`` of a C-SWM :func:`~actionbind.models.encoders.mlp` from its first Linear's
+def mlp_hidden(mlp: MLP, pre: torch.Tensor, kernels: str, full: bool = False) -> torch.Tensor:
+    """``relu(LN(lin2(relu(pre))))`` of a C-SWM :class:`~actionbind.models.layers.MLP` from its first Linear's
     output pre [..., H] -> [..., H] in the compute dtype (``full``: upcast bf16/fp16 to fp32). With ``kernels``
     compiled, large CPU training inputs go through :class:`MLPHidden`; otherwise (and as its reference) the eager
     modules run."""
-    _, _, lin2, norm, _, _ = mlp
+    lin2, norm = mlp.second, mlp.norm
     rows = pre.numel() // pre.shape[-1]
     if use_compiled(kernels, pre, rows, switch.MIN_MLP_ROWS):
         dtype = compute_dtype(pre, pre.dtype)
@@ -186,11 +187,11 @@ MAX_TAIL_OUT = 8
 """:func:`mlp_tail` fuses the last Linear into the kernels for outputs up to this width."""
 
 
-def mlp_tail(mlp: torch.nn.Sequential, pre: torch.Tensor, kernels: str) -> torch.Tensor:
+def mlp_tail(mlp: MLP, pre: torch.Tensor, kernels: str) -> torch.Tensor:
     """The whole C-SWM MLP after its first Linear, with the last Linear in fp32: pre [..., H] -> [..., D] fp32.
     With ``kernels`` compiled, large CPU training inputs with a narrow output (the slot embeddings) run
     :class:`MLPTail`; otherwise :func:`mlp_hidden` and an fp32 Linear (also its reference)."""
-    _, _, lin2, norm, _, lin3 = mlp
+    lin2, norm, lin3 = mlp.second, mlp.norm, mlp.last
     rows = pre.numel() // pre.shape[-1]
     if lin3.out_features <= MAX_TAIL_OUT and use_compiled(kernels, pre, rows, switch.MIN_MLP_ROWS):
         out = MLPTail.apply(pre.reshape(rows, -1), lin2.weight, lin2.bias, norm.weight, norm.bias, lin3.weight,
@@ -228,10 +229,10 @@ class MLPDot(torch.autograd.Function):
         return (d_pre.view(B, K, -1), d_q, d_w2, d_b2.sum(0), d_gamma.sum(0), d_beta.sum(0), None, None)
 
 
-def mlp_dot(mlp: torch.nn.Sequential, pre: torch.Tensor, q: torch.Tensor, kernels: str) -> torch.Tensor:
+def mlp_dot(mlp: MLP, pre: torch.Tensor, q: torch.Tensor, kernels: str) -> torch.Tensor:
     """<hidden(pre)_bk, q_b> [B, K] fp32 for pre [B, K, H] and q [B, H]: :func:`mlp_hidden` (upcast) dotted with
     q, through :class:`MLPDot` for large CPU training batches with compiled kernels."""
-    _, _, lin2, norm, _, _ = mlp
+    lin2, norm = mlp.second, mlp.norm
     B, K, H = pre.shape
     if use_compiled(kernels, pre, B * K, switch.MIN_MLP_ROWS):
         return MLPDot.apply(pre, q.float(), lin2.weight, lin2.bias, norm.weight, norm.bias, norm.eps,

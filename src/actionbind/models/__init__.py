@@ -1,5 +1,5 @@
-"""World models: encoders, transition GNNs, action bindings, attention, the contrastive loss, and the CPU
-kernels of their fast paths.
+"""World models: encoders, transition GNNs, action bindings, attention and the contrastive loss, each as its
+plain computation (the fast implementations are in :mod:`actionbind.kernels`).
 
 :func:`build_model` makes a fresh model from its config through the spec of its model kind (the config's
 ``kind``, :func:`actionbind.kinds.spec_for`); the bindings are registered in :data:`actionbind.kinds.BINDINGS`.

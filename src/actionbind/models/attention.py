@@ -4,9 +4,8 @@ Keys come from each slot, the query from the action; the weights are a softmax o
 scaled dot products, ``alpha = softmax_k(<key(z_k), query(a)> / sqrt(512))``. Soft attention also uses a
 value MLP on the action (slot k receives ``alpha_k * value(a)``); hard attention does not.
 
-The key MLP's last Linear is folded into the query: ``<W h_k + b, q> = <h_k, W^T q> + <b, q>``, one [B, Dk] x
-[Dk, H] product per sample instead of an H x Dk matmul over every slot (exact; with ``kernels = "reference"`` the
-keys are computed as written).
+:meth:`ActionAttention.plain_weights` computes the keys as written; the fast form
+(:func:`actionbind.kernels.cswm.attention_weights`) folds the key MLP's last Linear into the query.
 """
 
 from __future__ import annotations
@@ -16,7 +15,7 @@ import math
 import torch
 from torch import nn
 
-from actionbind.kernels import mlp as kmlp
+from actionbind import kernels
 from actionbind.models.layers import full_precision, mlp
 
 
@@ -39,21 +38,16 @@ class ActionAttention(nn.Module):
         self.value = mlp(action_dim, hidden, value_dim) if value_dim else None
         self.scale = 1.0 / math.sqrt(key_dim)
         self.kernels = "eager"
-        """``reference``: keys as written; ``compiled``: large CPU training batches run the key MLP through
-        :func:`.kernels.mlp.mlp_dot`."""
+        """The kernels mode (:func:`actionbind.kernels.set_kernels`): ``reference`` runs :meth:`plain_weights`."""
 
     def weights(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Attention over slots: z [B, K, D], action [B, A] -> alpha [B, K] fp32, rows sum to one."""
+        return kernels.implementation(self, "attention.weights", self.plain_weights)(z, action)
+
+    def plain_weights(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """:meth:`weights` as written: ``softmax_k(<key(z_k), query(a)> * scale)``, logits in fp32."""
         q = self.query(action)                                  # [B, Dk]
-        if self.kernels == "reference":
-            k = self.key(z)                                     # [B, K, Dk]
-            with torch.autocast(z.device.type, enabled=False):  # logits and weights in fp32
-                logits = torch.einsum("bkd,bd->bk", full_precision(k), full_precision(q)) * self.scale  # [B, K]
-                return torch.softmax(logits, dim=-1)            # [B, K]
-        last = self.key[-1]
-        with torch.autocast(z.device.type, enabled=False):
-            q_in = q @ last.weight.to(q.dtype)                  # [B, H]   W^T q, in the compute dtype
-            q_bias = full_precision(q) @ last.bias              # [B]
-        logits = kmlp.mlp_dot(self.key, self.key[0](z), full_precision(q_in), self.kernels)  # [B, K] fp32
-        with torch.autocast(z.device.type, enabled=False):
-            return torch.softmax((logits + q_bias[:, None].to(logits.dtype)) * self.scale, dim=-1)  # [B, K]
+        k = self.key(z)                                         # [B, K, Dk]
+        with torch.autocast(z.device.type, enabled=False):      # logits and weights in fp32
+            logits = torch.einsum("bkd,bd->bk", full_precision(k), full_precision(q)) * self.scale  # [B, K]
+            return torch.softmax(logits, dim=-1)                # [B, K]

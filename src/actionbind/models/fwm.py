@@ -17,6 +17,9 @@ The state is already factored: one 14 x 18 x 18 crop per object (slot k = cube k
   state z and reused in every layer (``attention_per_layer`` recomputes it from y_{l-1}); a rollout recomputes it
   at every step.
 
+This file holds the plain computation; the fast forms (channels-last convs, the edge MLP's Linears off the K(K-1)
+edges, soft attention's value projected once per sample) are in :mod:`actionbind.kernels.fwm`.
+
 The loss is C-SWM's slot-mean hinge (FWM Eq. 5): :func:`actionbind.models.loss.contrastive_loss` with
 ``mode="slot_mean"`` works on this model as it is, through :meth:`FactoredWorldModel.encode` and
 :meth:`FactoredWorldModel.positive_energy`.
@@ -26,14 +29,11 @@ from __future__ import annotations
 
 import torch
 from torch import nn
-from torch.nn import functional as F
 
+from actionbind import kernels
 from actionbind.config import FWMConfig
 from actionbind.kinds import get_binding
-from actionbind import kernels
-from actionbind.kernels import edge, factored
-from actionbind.models.layers import full_precision, init_conv_xavier, mlp1
-from actionbind.precision import compute_dtype
+from actionbind.models.layers import Stack, init_conv_xavier, mlp1
 
 
 class ObjectEncoder(nn.Module):
@@ -47,39 +47,25 @@ class ObjectEncoder(nn.Module):
 
     def __init__(self, in_channels: int, embed_dim: int, hidden: int = 512):
         super().__init__()
-        self.cnn = nn.Sequential(
+        self.cnn = Stack(
             nn.Conv2d(in_channels, 32, 5, stride=2, padding=1), nn.BatchNorm2d(32), nn.ReLU(),   # 18 -> 8
             nn.Conv2d(32, 64, 5, stride=2, padding=1), nn.BatchNorm2d(64), nn.ReLU(),            # 8 -> 3
             nn.Conv2d(64, 64, 5, stride=2, padding=1))                                           # 3 -> 1
         self.head = nn.Sequential(nn.Linear(64, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.LayerNorm(hidden),
                                   nn.ReLU(), nn.Linear(hidden, embed_dim))
         self.kernels = "eager"
-        """``reference``: the plain Conv2d stack (see :meth:`forward`)."""
+        """The kernels mode (:func:`actionbind.kernels.set_kernels`): ``reference`` runs :meth:`plain_cnn`."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """With ``kernels = "reference"`` the plain Conv2d stack. The fast path (same maths, same parameters) runs the convs in
-        channels_last with the input cast once to the autocast dtype, and the last conv as a Linear: on its
-        3 x 3 input with padding 1 the 5 x 5 kernel's outer ring only ever meets zeros, so the conv is a matmul
-        with the kernel's central 3 x 3 (measured on one core, bf16: encoder forward+backward 101 -> 70 ms for
-        1536 crops)."""
+        """Crops [B, K, C, 18, 18] -> latents [B, K, Dz]: CNN, global average pool, FC head."""
         B, K = x.shape[:2]
-        x = x.flatten(0, 1)                                     # [B*K, C, 18, 18]
-        last = self.cnn[-1]
-        if self.kernels == "reference":
-            h = self.cnn(x)                                     # [B*K, 64, 1, 1]
-        else:
-            # cast, then channels-last: a no-op for training's channels-last input, where a cast with
-            # memory_format= took 4 ms instead of 0.6 at batch 256 (and 13 ms instead of 5 from NCHW)
-            x = x.to(compute_dtype(x)).contiguous(memory_format=torch.channels_last)
-            h = self.cnn[:-1](x)                                # [B*K, 64, 3, 3]
-            k, pad = last.kernel_size[0], last.padding[0]
-            if h.shape[-2:] == (k - 2 * pad, k - 2 * pad):   # one output pixel
-                w = last.weight[:, :, pad:k - pad, pad:k - pad]  # [64, 64, 3, 3] the taps that see data
-                h = nn.functional.linear(h.flatten(1), w.flatten(1), last.bias)[:, :, None, None]  # [B*K, 64, 1, 1]
-            else:
-                h = last(h)
+        h = kernels.implementation(self, "fwm.cnn", self.plain_cnn)(x.flatten(0, 1))   # [B*K, 64, 1, 1]
         h = h.mean((-2, -1))                                    # [B*K, 64] global average pool
         return self.head(h).view(B, K, -1)                      # [B, K, Dz]
+
+    def plain_cnn(self, x: torch.Tensor) -> torch.Tensor:
+        """The Conv2d stack: [B*K, C, 18, 18] -> [B*K, 64, 1, 1]."""
+        return self.cnn(x)
 
 
 class GNNLayer(nn.Module):
@@ -103,66 +89,36 @@ class GNNLayer(nn.Module):
         pairs = [(i, j) for i in range(num_slots) for j in range(num_slots) if i != j]   # receiver-major
         self.register_buffer("recv", torch.tensor([p[0] for p in pairs], dtype=torch.long), persistent=False)
         self.register_buffer("send", torch.tensor([p[1] for p in pairs], dtype=torch.long), persistent=False)
-        self.register_buffer("shift", edge.shift_senders(num_slots), persistent=False)  # compiled kernel's layout
-
         self.kernels = "eager"
-        """``reference``: the edge MLP on every concatenated pair (see :meth:`aggregate`)."""
+        """The kernels mode (:func:`actionbind.kernels.set_kernels`): ``reference`` runs :meth:`plain_forward`."""
 
     def forward(self, y: torch.Tensor, node_action: torch.Tensor, edge_action: torch.Tensor | None = None,
                 alpha: torch.Tensor | None = None) -> torch.Tensor:
         """y [B, K, Dz], node_action [B, K, An], edge_action [B, Ae] or None -> GNN_l(y, a) [B, K, Dz].
 
         With per-slot weights ``alpha`` [B, K] (from the binding's ``factored_route``, e.g. soft attention's),
-        ``node_action`` is one row per sample [B, An] and slot k's action row is ``alpha_k * row``. The fast
-        path then projects the row once per sample through the node MLP's first Linear,
-        ``W (alpha_k v) = alpha_k (W v)``, instead of once per slot.
+        ``node_action`` is one row per sample [B, An] and slot k's action row is ``alpha_k * row``.
         """
-        if self.kernels == "reference" or alpha is None:
-            if alpha is not None:
-                node_action = alpha[:, :, None].to(node_action.dtype) * node_action[:, None]  # [B, K, An]
-            parts = [y, node_action]
-            if self.edge is not None:
-                parts.append(self.aggregate(y, edge_action))                  # [B, K, E]
-            return self.node(torch.cat(parts, -1))                            # [B, K, Dz]
-        first, norm, act, last = self.node
-        w, Dz, An = first.weight, y.shape[-1], node_action.shape[-1]          # w [H, Dz + An (+ E)]
-        term = F.linear(node_action, w[:, Dz:Dz + An])                        # [B, H] W_a v, once per sample
-        pre = F.linear(y, w[:, :Dz], first.bias) + alpha[:, :, None].to(term.dtype) * term[:, None]  # [B, K, H]
+        return kernels.implementation(self, "fwm.layer", self.plain_forward)(y, node_action, edge_action, alpha)
+
+    def plain_forward(self, y: torch.Tensor, node_action: torch.Tensor, edge_action: torch.Tensor | None = None,
+                      alpha: torch.Tensor | None = None) -> torch.Tensor:
+        """:meth:`forward` as written: ``h_n([y_i, a_i, agg_i])`` with every action row formed."""
+        if alpha is not None:
+            node_action = alpha[:, :, None].to(node_action.dtype) * node_action[:, None]  # [B, K, An]
+        parts = [y, node_action]
         if self.edge is not None:
-            pre = pre + F.linear(self.aggregate(y, edge_action), w[:, Dz + An:])  # [B, K, H]
-        return last(act(norm(pre)))                                           # [B, K, Dz]
+            parts.append(self.aggregate(y, edge_action))                      # [B, K, E]
+        return self.node(torch.cat(parts, -1))                                # [B, K, Dz]
 
     def aggregate(self, y: torch.Tensor, edge_action: torch.Tensor | None = None) -> torch.Tensor:
-        """agg [B, K, E]: the edge MLP's messages summed over senders.
-
-        With ``kernels = "reference"`` the MLP runs on every concatenated pair ``[y_i, y_j (, a)]``. The fast
-        path computes the same function with both Linears moved off the K(K-1) edges, since both are affine:
-        the first as ``W_r y_i + W_s y_j (+ W_a a) + b`` from per-slot products (one [B, K] matmul per half),
-        the last after the sum, ``sum_j (W h_ij + b) = W sum_j h_ij + (K - 1) b``. What stays per edge is the
-        broadcast add, LayerNorm and ReLU (in fp32 under autocast, receiver-major as :attr:`recv`). At K = 6 the
-        edge MLP's matmuls, most of the GNN's FLOPs (4 GFLOP a forward pass per layer at batch 256), shrink
-        5-fold. With compiled kernels, training batches run that per-edge work as
-        :class:`~actionbind.kernels.factored.EdgeNormSum`, which writes no edge-sized tensor forward.
-        """
-        B, K, Dz = y.shape
-        if self.kernels == "reference":
-            e_in = torch.cat([y[:, self.recv], y[:, self.send]], -1)          # [B, K(K-1), 2Dz]
-            if edge_action is not None:
-                e_in = torch.cat([e_in, edge_action[:, None].expand(-1, e_in.shape[1], -1)], -1)
-            msg = self.edge(e_in)                                             # [B, K(K-1), E]
-            return msg.unflatten(1, (K, K - 1)).sum(2)                        # [B, K, E] sum over senders
-        first, norm, act, last = self.edge
-        w = first.weight                                                      # [H, 2Dz (+ Ae)]
-        recv = F.linear(y, w[:, :Dz], first.bias)                             # [B, K, H] receiver half + bias
+        """agg [B, K, E]: the edge MLP on every concatenated pair ``[y_i, y_j (, a)]``, summed over senders."""
+        K = y.shape[1]
+        e_in = torch.cat([y[:, self.recv], y[:, self.send]], -1)              # [B, K(K-1), 2Dz]
         if edge_action is not None:
-            recv = recv + F.linear(edge_action, w[:, 2 * Dz:])[:, None]       # [B, K, H] + the action's part
-        send = F.linear(y, w[:, Dz:2 * Dz])                                   # [B, K, H] sender half
-        if kernels.use_compiled(self.kernels, y, B * K * (K - 1), kernels.MIN_FWM_EDGES):
-            hidden = factored.edge_norm_sum(recv, send, norm, self.shift)     # [B, K, H] fp32, one fused pass
-        else:
-            pre = full_precision(recv)[:, :, None] + full_precision(send)[:, self.send.view(K, K - 1)]  # [B, K, K-1, H]
-            hidden = act(norm(pre)).sum(2)                                    # [B, K, H] sum over senders
-        return F.linear(hidden, last.weight, last.bias * (K - 1))             # [B, K, E]
+            e_in = torch.cat([e_in, edge_action[:, None].expand(-1, e_in.shape[1], -1)], -1)
+        msg = self.edge(e_in)                                                 # [B, K(K-1), E]
+        return msg.unflatten(1, (K, K - 1)).sum(2)                            # [B, K, E] sum over senders
 
 
 class FactoredWorldModel(nn.Module):
@@ -186,12 +142,11 @@ class FactoredWorldModel(nn.Module):
         if cfg.xavier_init:
             init_conv_xavier(self)
         self.kernels = "eager"
-        """``reference``: the binding's action rows built per slot before the GNN (see :meth:`node_action`)."""
+        """The kernels mode (:func:`actionbind.kernels.set_kernels`): ``reference`` routes the action plainly."""
 
     def kernels_engage(self, batch: int) -> bool:
         """Whether a training batch of this size reaches the compiled edge kernel's size threshold."""
-        K = self.cfg.num_slots
-        return K > 1 and batch * K * (K - 1) >= kernels.MIN_FWM_EDGES
+        return kernels.engages_factored(batch, self.cfg.num_slots)
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
         """Factored states float [B, K, 14, 18, 18] -> latents [B, K, Dz] fp32 (also under autocast)."""
@@ -209,9 +164,10 @@ class FactoredWorldModel(nn.Module):
 
     def node_action(self, z: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """What :class:`GNNLayer` takes as the action, as the binding routes it: per-slot rows ``(rows [B, K, An],
-        None)``, or ``(row [B, An], weights [B, K])`` whose rows the layer forms implicitly (soft attention off
-        the reference kernels: value and alpha)."""
-        return self.binding.factored_route(self, z, action)
+        None)``, or ``(row [B, An], weights [B, K])`` whose rows the layer forms implicitly (the fast form of soft
+        attention: value and alpha)."""
+        route = kernels.implementation(self, "binding.factored_route", self.binding.factored_route)
+        return route(self, z, action)
 
     def step(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """One predicted transition: z [B, K, Dz], action [B, Da] -> z' = y_L [B, K, Dz]."""

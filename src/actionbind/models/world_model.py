@@ -35,7 +35,7 @@ class WorldModel(nn.Module):
         self.gnn = TransitionGNN(D, self.binding.gnn_action_dim(cfg), K, cfg.hidden)
         self.attention = self.binding.attention(cfg)
         self.kernels = "eager"
-        """``reference``: the original code's structure for the step and the energy (see the bindings)."""
+        """The kernels mode (:func:`actionbind.kernels.set_kernels`): ``reference`` runs the plain step and energy."""
         init_conv_xavier(self)
 
     def kernels_engage(self, batch: int) -> bool:
@@ -60,10 +60,11 @@ class WorldModel(nn.Module):
 
     def step(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """One predicted step: z [B, K, D], action [B, A] -> z' [B, K, D] (hard: argmax slot)."""
-        if self.kernels == "reference":
-            return z + self.gnn.reference(z, self.route(z, action))              # [B, K, D]
-        pre = self.binding.node_input(self, z, action, self.gnn.node_pre(z))     # [B, K, H]
-        return z + self.gnn.node_out(pre)                                        # [B, K, D]
+        return kernels.implementation(self, "cswm.step", self.plain_step)(z, action)
+
+    def plain_step(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """:meth:`step` as written: ``z + T(z, route(z, a))``."""
+        return z + self.gnn(z, self.route(z, action))                            # [B, K, D]
 
     def rollout(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Apply actions [B, h, A] one step at a time; returns the final predicted slots [B, K, D]."""
@@ -74,4 +75,5 @@ class WorldModel(nn.Module):
     def positive_energy(self, z: torch.Tensor, action: torch.Tensor, z_next: torch.Tensor,
                         norm: float) -> torch.Tensor:
         """H_pos [B] = norm * mean_k ||z_k + dz_k - z'_k||^2; hard: its exact expectation over alpha."""
-        return self.binding.positive_energy(self, z, action, z_next, norm)
+        energy = kernels.implementation(self, "binding.positive_energy", self.binding.positive_energy)
+        return energy(self, z, action, z_next, norm)

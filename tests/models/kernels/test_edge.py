@@ -7,7 +7,7 @@ import torch
 from actionbind.config import ModelConfig
 from actionbind.errors import ActionbindError
 from actionbind import kernels
-from actionbind.kernels import edge, mlp as kmlp
+from actionbind.kernels import cswm as kcswm, edge, mlp as kmlp
 from actionbind.models.attention import ActionAttention
 from actionbind.models.gnn import TransitionGNN
 from actionbind.models.loss import contrastive_loss
@@ -30,7 +30,7 @@ def perturbed_gnn(K, D=2, H=64, seed=0):
 def edge_sum_and_grads(g, z, kernels, autocast=False):
     g.kernels = kernels
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-        out = g.edge_hidden_sum(z)                               # [B, K, H]
+        out = kcswm.edge_hidden_sum(g, z)                        # [B, K, H]
     w = torch.randn(out.shape, generator=torch.Generator().manual_seed(1))
     params = list(g.edge[:4].parameters())                       # the last edge Linear is applied outside
     grads = torch.autograd.grad((out.float() * w).sum(), [z] + params)
@@ -132,13 +132,13 @@ def test_small_batches_and_inference_stay_eager(monkeypatch):
     g = perturbed_gnn(5)
     g.kernels = "compiled"
     z = torch.randn(4, 5, 2, requires_grad=True)                 # 80 edges < MIN_EDGES
-    g.edge_hidden_sum(z)
-    g.node_out(torch.randn(4, 5, 64, requires_grad=True))       # 20 rows < MIN_MLP_ROWS
+    kcswm.edge_hidden_sum(g, z)
+    kcswm.node_out(g, torch.randn(4, 5, 64, requires_grad=True))  # 20 rows < MIN_MLP_ROWS
     monkeypatch.setattr(kernels, "MIN_EDGES", 0)
     with torch.no_grad():
-        g.edge_hidden_sum(z)
+        kcswm.edge_hidden_sum(g, z)
     with pytest.raises(AssertionError, match="fused path used"):
-        g.edge_hidden_sum(z)
+        kcswm.edge_hidden_sum(g, z)
 
 
 def test_resolve_kernels(monkeypatch):

@@ -5,6 +5,7 @@ import torch
 
 from actionbind import kernels as switch
 from actionbind.kernels import mlp as kmlp
+from actionbind.models.layers import MLP
 from tests.models.kernels.test_edge import needs_compiler, perturbed_gnn, rel
 
 
@@ -13,7 +14,7 @@ from tests.models.kernels.test_edge import needs_compiler, perturbed_gnn, rel
 def test_compiled_mlp_hidden_matches_eager(autocast, monkeypatch):
     monkeypatch.setattr(switch, "MIN_MLP_ROWS", 0)
     torch.manual_seed(0)
-    net = torch.nn.Sequential(*perturbed_gnn(2, H=96).node)       # a C-SWM mlp with trained-looking LayerNorm
+    net = MLP(*perturbed_gnn(2, H=96).node)                 # a C-SWM mlp with trained-looking LayerNorm
     pre = torch.randn(6, 5, 96, requires_grad=True)
     w = torch.randn(6, 5, 96)
     out = []
@@ -36,7 +37,7 @@ def test_compiled_mlp_hidden_matches_eager(autocast, monkeypatch):
 def test_compiled_mlp_tail_matches_eager(autocast, B, monkeypatch):
     monkeypatch.setattr(switch, "MIN_MLP_ROWS", 0)
     torch.manual_seed(0)
-    net = torch.nn.Sequential(*perturbed_gnn(2, H=96).node)       # ends in a D = 2 Linear: the fused tail
+    net = MLP(*perturbed_gnn(2, H=96).node)                 # ends in a D = 2 Linear: the fused tail
     pre = torch.randn(B, 5, 96, requires_grad=True)
     w = torch.randn(B, 5, 2)
     out = []
@@ -57,7 +58,7 @@ def test_compiled_mlp_tail_matches_eager(autocast, B, monkeypatch):
 def test_compiled_mlp_dot_matches_eager(autocast, monkeypatch):
     monkeypatch.setattr(switch, "MIN_MLP_ROWS", 0)
     torch.manual_seed(0)
-    net = torch.nn.Sequential(*perturbed_gnn(2, H=96).edge)      # any C-SWM mlp: only its hidden block is used
+    net = MLP(*perturbed_gnn(2, H=96).edge)                # any C-SWM mlp: only its hidden block is used
     pre = torch.randn(7, 5, 96, requires_grad=True)
     q = torch.randn(7, 96, requires_grad=True)
     w = torch.randn(7, 5)
@@ -81,6 +82,6 @@ def test_wide_mlp_tail_uses_the_hidden_kernel(monkeypatch):
     monkeypatch.setattr(kmlp.MLPTail, "apply", boom)
     calls = []
     monkeypatch.setattr(kmlp, "mlp_hidden", lambda *a, **k: calls.append(1) or torch.zeros(3, 64))
-    net = torch.nn.Sequential(*perturbed_gnn(2, H=64).edge)      # ends in a 64-wide Linear
+    net = MLP(*perturbed_gnn(2, H=64).edge)                # ends in a 64-wide Linear
     y = kmlp.mlp_tail(net, torch.randn(3, 64, requires_grad=True), "compiled")
     assert calls and y.shape == (3, 64)
