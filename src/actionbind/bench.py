@@ -4,12 +4,12 @@ Everything is measured side by side in one process on this machine, the training
 the CPU or on a CUDA device (``--device``):
 
 * the matmul peak of the machine in fp32 and in the reduced precision (a large square matmul);
-* per model (copy / soft / hard) and encoder (small / large; fwm: the factored model): ms per training step (forward, backward,
-  Adam), transitions per second, matmul+conv FLOPs per step (``torch.utils.flop_counter``), achieved FLOP/s
-  and its fraction of the peak of the same precision;
-* the reference implementation (the original code's structure: edge list + scatter-add, K full GNN passes
-  for hard attention, fp32, unfused Adam) against the fast path in fp32 and in the automatic precision, and
-  (with compiled kernels) against the same fast path with eager kernels. The variants of one model run in
+* per model (copy / soft / hard) and encoder (small / large; fwm: the factored model): ms per training step
+  (forward, backward, Adam), transitions per second, matmul+conv FLOPs per step (``torch.utils.flop_counter``),
+  achieved FLOP/s and its fraction of the peak of the same precision;
+* the reference kernels (the models' plain computation, the original code's structure: edge list + scatter-add,
+  K full GNN passes for hard attention; fp32, unfused Adam) against the fast path in fp32 and in the automatic
+  precision, and (with compiled kernels) against the same fast path with eager kernels. The variants of one model run in
   alternation, step by step, and the median step is reported: the host's speed drifts by tens of percent over
   minutes, and alternation exposes every variant to the same drift. The matmul peak is measured before and after
   the training steps and the faster measurement is used;
@@ -247,7 +247,8 @@ def speedups(rows: list[dict]) -> list[dict]:
              "kernels": r["kernels"], **({"layers": r["layers"]} if "layers" in r else {})}
         if ref:
             s["speedup_over_fp32_reference"] = ref[0]["ms_per_step"] / r["ms_per_step"]
-        eager = [x for x in same if x["path"] == "fast" and x["precision"] == r["precision"] and x["kernels"] == "eager"]
+        eager = [x for x in same
+                 if x["path"] == "fast" and x["precision"] == r["precision"] and x["kernels"] == "eager"]
         if r["kernels"] == "compiled" and eager:
             s["speedup_over_eager_kernels"] = eager[0]["ms_per_step"] / r["ms_per_step"]
         if any(k.startswith("speedup") for k in s):
@@ -324,7 +325,8 @@ def run_bench(cfg: BenchConfig) -> dict:
     results["training"] = rows
     results["speedups"] = speedups(rows)
     for s in results["speedups"]:
-        parts = [f"{s['speedup_over_fp32_reference']:.1f}x over the fp32 reference"] if "speedup_over_fp32_reference" in s else []
+        ref = s.get("speedup_over_fp32_reference")
+        parts = [f"{ref:.1f}x over the fp32 reference"] if ref is not None else []
         if "speedup_over_eager_kernels" in s:
             parts.append(f"{s['speedup_over_eager_kernels']:.2f}x over eager kernels")
         print(f"  speed-up {label(s)} {s['model']:4s} fast {s['precision']:4s} {s['kernels']:8s}: " + ", ".join(parts))

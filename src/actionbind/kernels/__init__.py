@@ -16,7 +16,8 @@ carries a ``kernels`` attribute, set for a whole model by :func:`set_kernels`, a
 
 The fast forms live in :mod:`.cswm` (the image models' encoder, attention and transition), :mod:`.bindings`
 (each binding's) and :mod:`.fwm` (the factored model's). Compilation needs a C++ compiler: :func:`resolve_kernels`
-probes once and falls back to eager kernels where it fails. Shapes are static, so each new batch shape compiles once (cached on disk by Inductor).
+probes once and falls back to eager kernels where it fails. Shapes are static, so each new batch shape compiles
+once (cached on disk by Inductor).
 """
 
 from __future__ import annotations

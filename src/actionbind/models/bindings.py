@@ -1,7 +1,7 @@
 """Action bindings: how an action reaches the slots of a world model (Biza et al., 2022, §3-4).
 
-A binding is one class implementing :class:`Binding` (at least :meth:`~Binding.route`), registered by name in :data:`actionbind.kinds.BINDINGS` with the model kinds it works
-with (``register_binding(MyBinding())``):
+A binding is one class implementing :class:`Binding` (at least :meth:`~Binding.route`), registered by name in
+:data:`actionbind.kinds.BINDINGS` with the model kinds it works with (``register_binding(MyBinding())``):
 
 * ``copy``: every slot receives the same action vector (the paper's "C-SWM" baseline, §4; FWM's baseline);
 * ``indexed``: slot ``a // 4`` receives ``one_hot(a % 4)`` (the original C-SWM setting; image models only);

@@ -1,9 +1,13 @@
 """C-SWM world models with action binding (Biza et al., 2022, §3; Kipf et al., 2020, §2).
 
 An encoder turns an image into K slot embeddings; a transition GNN predicts each slot's change from the slots
-and the per-slot action rows that the binding (:mod:`actionbind.models.bindings`) provides. With
-``kernels = "reference"`` (:func:`actionbind.kernels.set_kernels`) every part runs the original code's
-structure; otherwise the fast paths, which the tests check against it.
+and the per-slot action rows that the binding (:mod:`actionbind.models.bindings`) provides::
+
+    z = E(o),   z'_k = z_k + T(z, route(z, a))_k
+
+This file holds the plain computation (the original code's structure). Where :mod:`actionbind.kernels` has a
+faster form of a step, :func:`actionbind.kernels.implementation` chooses it from the model's kernels mode
+(:func:`actionbind.kernels.set_kernels`); the tests check each fast form against the plain one.
 """
 
 from __future__ import annotations
