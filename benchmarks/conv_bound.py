@@ -10,7 +10,7 @@ and the activations on their bf16 outputs):
   (13 activation-sized reads and writes) and the fewest a fused pass could move (8);
 - the whole CNN forward and backward, and the whole training step (``bench.train_step_closure``);
 and measures the matmul peak and the copy bandwidth. Where ``torch.compile`` can build CPU kernels, each pair and
-the whole CNN are also timed with the fused BatchNorm + activation kernels (``models/kernels/batchnorm.py``), as
+the whole CNN are also timed with the fused BatchNorm + activation kernels (``kernels/batchnorm.py``), as
 training with compiled kernels runs them, and the step with compiled kernels beside the eager one.
 The lower bound printed at the end is: every convolution
 at the matmul peak plus the fused BatchNorm + activation traffic at the copy bandwidth, times the two encoder
@@ -34,11 +34,12 @@ import argparse
 import torch
 from torch import nn
 
+from actionbind import kernels
 from actionbind.bench import encoder_kind, matmul_peak, model_config, time_interleaved, train_step_closure
-from actionbind.models import kernels
 from actionbind.models.encoders import Encoder
 from actionbind.models.fwm import ObjectEncoder
-from actionbind.models.kernels import batchnorm
+from actionbind.kernels import batchnorm
+from actionbind.kernels.cswm import fused_cnn
 from actionbind.precision import autocast, tune_cpu_allocator
 
 # reads + writes of activation-sized tensors by BatchNorm + activation, forward and backward
@@ -191,7 +192,8 @@ def main() -> None:
         with autocast(CPU, prec):
             out = run(frames)
         out.backward(torch.ones_like(out))
-    times = time_interleaved({"eager": cnn_pass, **({"fused": lambda: cnn_pass(enc.fused_cnn)} if fused else {})},
+    fused_pass = {"fused": lambda: cnn_pass(lambda x: fused_cnn(enc.cnn, x))} if fused else {}
+    times = time_interleaved({"eager": cnn_pass, **fused_pass},
                              {"eager": args.reps, "fused": args.reps})
     cnn_s = times["eager"]
     conv_flop = sum(c["fwd_flop"] + c["bwd_flop"] for c in convs)

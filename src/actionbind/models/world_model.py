@@ -1,9 +1,13 @@
 """C-SWM world models with action binding (Biza et al., 2022, §3; Kipf et al., 2020, §2).
 
 An encoder turns an image into K slot embeddings; a transition GNN predicts each slot's change from the slots
-and the per-slot action rows that the binding (:mod:`actionbind.models.bindings`) provides. With
-``kernels = "reference"`` (:func:`actionbind.models.kernels.set_kernels`) every part runs the original code's
-structure; otherwise the fast paths, which the tests check against it.
+and the per-slot action rows that the binding (:mod:`actionbind.models.bindings`) provides::
+
+    z = E(o),   z'_k = z_k + T(z, route(z, a))_k
+
+This file holds the plain computation (the original code's structure). Where :mod:`actionbind.kernels` has a
+faster form of a step, :func:`actionbind.kernels.implementation` chooses it from the model's kernels mode
+(:func:`actionbind.kernels.set_kernels`); the tests check each fast form against the plain one.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from torch import nn
 
 from actionbind.config import ModelConfig
 from actionbind.kinds import get_binding
-from actionbind.models import kernels
+from actionbind import kernels
 from actionbind.models.encoders import Encoder
 from actionbind.models.gnn import TransitionGNN
 from actionbind.models.layers import init_conv_xavier
@@ -35,7 +39,7 @@ class WorldModel(nn.Module):
         self.gnn = TransitionGNN(D, self.binding.gnn_action_dim(cfg), K, cfg.hidden)
         self.attention = self.binding.attention(cfg)
         self.kernels = "eager"
-        """``reference``: the original code's structure for the step and the energy (see the bindings)."""
+        """The kernels mode (:func:`actionbind.kernels.set_kernels`): ``reference`` runs the plain step and energy."""
         init_conv_xavier(self)
 
     def kernels_engage(self, batch: int) -> bool:
@@ -60,10 +64,11 @@ class WorldModel(nn.Module):
 
     def step(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """One predicted step: z [B, K, D], action [B, A] -> z' [B, K, D] (hard: argmax slot)."""
-        if self.kernels == "reference":
-            return z + self.gnn.reference(z, self.route(z, action))              # [B, K, D]
-        pre = self.binding.node_input(self, z, action, self.gnn.node_pre(z))     # [B, K, H]
-        return z + self.gnn.node_out(pre)                                        # [B, K, D]
+        return kernels.implementation(self, "cswm.step", self.plain_step)(z, action)
+
+    def plain_step(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """:meth:`step` as written: ``z + T(z, route(z, a))``."""
+        return z + self.gnn(z, self.route(z, action))                            # [B, K, D]
 
     def rollout(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Apply actions [B, h, A] one step at a time; returns the final predicted slots [B, K, D]."""
@@ -74,4 +79,5 @@ class WorldModel(nn.Module):
     def positive_energy(self, z: torch.Tensor, action: torch.Tensor, z_next: torch.Tensor,
                         norm: float) -> torch.Tensor:
         """H_pos [B] = norm * mean_k ||z_k + dz_k - z'_k||^2; hard: its exact expectation over alpha."""
-        return self.binding.positive_energy(self, z, action, z_next, norm)
+        energy = kernels.implementation(self, "binding.positive_energy", self.binding.positive_energy)
+        return energy(self, z, action, z_next, norm)
