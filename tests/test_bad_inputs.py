@@ -25,7 +25,7 @@ import pytest
 from actionbind import cli, presets, runs, zoo
 from actionbind.cli import main
 from actionbind.data import hdf5
-from actionbind.data.checks import warn_held_out_split
+from actionbind.data.checks import warn_held_out_split, warn_training_split
 from actionbind.data.collect import collect_gridworld
 from actionbind.errors import ActionbindError, ActionbindWarning
 from actionbind.models import build_model
@@ -212,7 +212,8 @@ def test_a_bad_file_or_option_is_one_line_and_changes_nothing(here, capsys, args
 
 
 def test_an_evaluation_split_as_train_data_is_a_warning_and_training_goes_on(here, capsys):
-    args = TRAIN + ["--train-data", "data/eval.h5", "--max-train-episodes", "1", "--run-name", "r2", "--fit-check", "0"]
+    args = TRAIN + ["--train-data", "data/eval.h5", "--max-train-episodes", "1", "--run-name", "r2", "--fit-check", "0",
+                    "--batch-size", "8"]
     assert main(args) == 0
     assert one_line(capsys.readouterr().err) == (
         "actionbind train: warning: train data data/eval.h5 is an evaluation split (attribute env_id = "
@@ -224,11 +225,28 @@ def test_an_evaluation_split_as_train_data_is_a_warning_and_training_goes_on(her
 @pytest.mark.parametrize("attrs,mark", [({"split": "test", "env_id": "ALE/Pong-v5"}, "split = 'test'"),
                                         ({"kind": "demos", "env_id": "actionbind/PickPlace-v0"}, "kind = 'demos'")])
 def test_the_other_evaluation_splits_are_recognised(attrs, mark):
+    """Atari's and pick and place's held-out splits are marked by attributes, not env ids."""
     with pytest.warns(ActionbindWarning, match=f"is an evaluation split \\(attribute {mark}\\)"):
         warn_held_out_split("d.h5", attrs)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         warn_held_out_split("d.h5", {**attrs, "split": "train", "kind": "train"})
+
+
+@pytest.mark.parametrize("attrs,mark", [({"split": "train", "env_id": "ALE/Pong-v5"}, "split = 'train'"),
+                                        ({"kind": "train", "env_id": "actionbind/PickPlace-v0"}, "kind = 'train'"),
+                                        ({"env_id": "actionbind/ShapesTrain-v0"}, "env_id = 'actionbind/ShapesTrain")])
+def test_a_training_split_given_as_eval_data_is_a_warning(attrs, mark):
+    with pytest.warns(ActionbindWarning, match=f"is a training split \\(attribute {mark}"):
+        warn_training_split("d.h5", attrs)
+
+
+def test_a_batch_larger_than_the_training_set_is_a_warning(here, capsys):
+    args = TRAIN + ["--train-data", "data/train.h5", "--run-name", "r3", "--fit-check", "0", "--batch-size", "100000"]
+    assert main(args) == 0
+    line = one_line(capsys.readouterr().err)
+    assert line.startswith("actionbind train: warning: --batch-size 100000 is larger than the ") and \
+        line.endswith("training transitions of data/train.h5: every epoch is one step over all of them")
 
 
 # -- locks ----------------------------------------------------------------------------------------------------

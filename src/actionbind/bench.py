@@ -31,7 +31,7 @@ from pathlib import Path
 
 import torch
 
-from actionbind import interrupt
+from actionbind import interrupt, validation
 from actionbind.bench_kinds import KindBench
 from actionbind.config import FWMConfig, ModelConfig, TrainConfig
 from actionbind.errors import ActionbindError
@@ -84,6 +84,17 @@ class BenchConfig:
     """torch threads (0: default)."""
     out: str = ""
     """Also write the results as JSON to this file."""
+
+    def __post_init__(self):
+        validation.positive(self, "batch", "large_batch", "steps", "reference_steps")
+        validation.non_negative(self, "eval_episodes", "cubes_frames", "cubes_collect_episodes", "threads")
+        validation.device_name(self)
+        for enc in self.encoders:
+            encoder_kind(enc)                                  # a one-line error naming the known encoders
+        known = sorted({b for spec in KINDS.values() for b in binding_names(spec.name)})
+        for model in self.models:
+            if model not in known:
+                raise ActionbindError(f"--models: unknown binding {model!r}; known: {', '.join(known)}")
 
 
 def synchronize(device: torch.device) -> None:
