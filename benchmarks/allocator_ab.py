@@ -87,13 +87,13 @@ def measure(config: str, steps: int) -> dict:
     import torch
 
     from actionbind.bench import model_config, train_step_closure
-    from actionbind.models import build_model
+    from actionbind.kernels import engages_for
     from actionbind.precision import tune_cpu_allocator
 
     allocator = tune_cpu_allocator()
     enc, binding, batch = config.split(":")
     cfg = model_config(enc, binding)
-    kernels = "compiled" if build_model(cfg).kernels_engage(int(batch)) else "eager"
+    kernels = "compiled" if engages_for(cfg, int(batch)) else "eager"
     step, _ = train_step_closure(cfg, int(batch), "fp32", kernels)
     torch._dynamo.reset()     # kernels compiled under the FLOP counter stay slow after it: rebuild them (cached)
     return {"config": config, "allocator": allocator, "kernels": kernels, **timed(step, steps)}

@@ -37,7 +37,7 @@ from actionbind.config import FWMConfig, ModelConfig, TrainConfig
 from actionbind.errors import ActionbindError
 from actionbind.kinds import KINDS, ModelSpec, binding_names, spec_for
 from actionbind.models import build_model
-from actionbind.kernels import fused_optimizer, resolve_kernels, set_kernels
+from actionbind.kernels import engages_for, fused_optimizer, resolve_kernels, set_kernels
 from actionbind.precision import cpu_allocator_tuning, resolve_device, resolve_precision
 from actionbind.train import train_step
 
@@ -211,7 +211,7 @@ def bench_training(cfg: BenchConfig, precision: str, device: torch.device = torc
                 continue
             mcfg = model_config(enc, binding, slots, layers)
             # the kernels training would run: eager for the factored model and where no kernel reaches its size
-            kern = compiled if build_model(mcfg).kernels_engage(B) else "eager"
+            kern = compiled if engages_for(mcfg, B) else "eager"
             # (path, precision, kernels): the fast path as training runs it, then its eager-kernel form, fp32,
             # and the reference; all timed in alternation.
             variants = [("fast", precision, kern), ("fast", precision, "eager"), ("fast", "fp32", kern)]

@@ -6,14 +6,15 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Any
 
 import torch
 
 from actionbind.config import FWMConfig, ModelConfig
 
-if TYPE_CHECKING:
-    from actionbind.bench import BenchConfig
+BenchConfig = Any
+"""What the functions here receive as ``cfg``: an :class:`actionbind.bench.BenchConfig` (named, not imported, as
+``bench`` imports this module)."""
 
 
 def cswm_batch(cfg: ModelConfig, B: int):

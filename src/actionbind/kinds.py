@@ -47,6 +47,9 @@ class ModelSpec:
     """Entry point of the model class: ``cls(model_cfg)`` is a fresh model."""
     compiled_kernels: bool
     """Whether the model has compiled CPU kernels (``--kernels compiled``; without them training runs eager)."""
+    kernels_engage: str
+    """Entry point of ``fn(model_cfg, batch) -> bool``: whether a training batch reaches a compiled kernel's size
+    threshold (``--kernels auto`` compiles only then)."""
     training_set: str
     """Entry point of the training-data class: ``cls.for_training(train_cfg, device)`` has ``len`` and
     ``batch(idx) -> (obs, action, next_obs)``."""
@@ -82,6 +85,7 @@ KINDS: dict[str, ModelSpec] = {s.name: s for s in (
         name="cswm", doc="image world model of the grid worlds and Atari (C-SWM with an action binding)",
         config="actionbind.config:ModelConfig", legacy_key="model",
         model="actionbind.models.world_model:WorldModel", compiled_kernels=True,
+        kernels_engage="actionbind.kernels:engages_cswm",
         training_set="actionbind.data.datasets:TransitionSet", open_data="actionbind.data.hdf5:open_dataset",
         check_data="actionbind.data.checks:check_episodes",
         evaluate_run="actionbind.evaluate.gridworld:evaluate_training_run", eval_config="actionbind.config:EvalConfig",
@@ -92,6 +96,7 @@ KINDS: dict[str, ModelSpec] = {s.name: s for s in (
         name="fwm", doc="factored world model of the pick-and-place benchmark (one crop per object)",
         config="actionbind.config:FWMConfig", legacy_key="fwm",
         model="actionbind.models.fwm:FactoredWorldModel", compiled_kernels=True,
+        kernels_engage="actionbind.kernels:engages_fwm",
         training_set="actionbind.data.pickplace.datasets:PickPlaceTransitions",
         open_data="actionbind.data.pickplace.store:open_pickplace", check_data="actionbind.data.checks:check_pickplace",
         evaluate_run="actionbind.evaluate.pickplace:evaluate_training_run",

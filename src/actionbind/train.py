@@ -169,7 +169,7 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
     # -- model, optimiser, RNG -----------------------------------------------------------------------
     seed_everything(cfg.seed)
     model = build_model(cfg).to(device)
-    kernels = training_kernels(cfg.kernels, model, cfg.batch_size, device, spec_for(cfg.model.kind).compiled_kernels)
+    kernels = training_kernels(cfg.kernels, cfg.model, cfg.batch_size, device)
     set_kernels(model, kernels)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), eps=1e-8, fused=True)
     scaler = torch.amp.GradScaler("cuda", enabled=precision == "fp16")

@@ -3,7 +3,7 @@ compiled CPU kernels behind the fastest one.
 
 The model files (:mod:`actionbind.models`) hold only the plain computation. Every module with a fast form
 carries a ``kernels`` attribute, set for a whole model by :func:`set_kernels`, and asks :func:`implementation`
-(:mod:`.dispatch`) at each call site which computation runs:
+(:mod:`actionbind.models.dispatch`) at each call site which computation runs:
 
 * ``reference``: the original code's structure (plain Conv2d encoders, the edge list with a scatter-add, the
   key MLP as written, hard attention as K full GNN passes), kept as the twin the fast paths are tested against;
@@ -28,7 +28,7 @@ import warnings
 import torch
 
 from actionbind.errors import ActionbindError
-from actionbind.kernels.dispatch import fast_form, implementation, register  # noqa: F401 (the API)
+from actionbind.models.dispatch import fast_form, implementation, register  # noqa: F401 (the API)
 
 KERNELS = ("reference", "eager", "compiled")
 MIN_EDGES = 8192
@@ -123,12 +123,34 @@ def engages_factored(batch: int, num_slots: int) -> bool:
     return num_slots > 1 and batch * num_slots * (num_slots - 1) >= MIN_FWM_EDGES
 
 
-def training_kernels(requested: str, model: torch.nn.Module, batch: int, device: torch.device,
-                     has_compiled: bool = True) -> str:
-    """The kernels a training run at ``batch`` uses (:func:`resolve_kernels`); ``auto`` asks for compiled ones only
-    where one would engage (``model.kernels_engage(batch)``), so small batches never probe the compiler."""
-    wanted = requested if requested != "auto" or model.kernels_engage(batch) else "eager"
-    return resolve_kernels(wanted, device, has_compiled)
+def engages_cswm(cfg, batch: int) -> bool:
+    """Whether an image model of ``cfg`` (a ModelConfig) trained at ``batch`` reaches a compiled kernel's size
+    threshold: the small encoder gathers patches, the medium and large run BatchNorm on full-size maps."""
+    small = cfg.encoder == "small"
+    return engages(batch, cfg.num_slots, small, 0 if small else cfg.image_size ** 2)
+
+
+def engages_fwm(cfg, batch: int) -> bool:
+    """Whether a factored model of ``cfg`` (an FWMConfig) trained at ``batch`` reaches the edge kernel's threshold."""
+    return engages_factored(batch, cfg.num_slots)
+
+
+def engages_for(cfg, batch: int) -> bool:
+    """Whether a model of ``cfg`` trained at ``batch`` reaches a compiled kernel's size threshold (its kind's
+    ``kernels_engage``)."""
+    from actionbind.kinds import spec_for
+
+    return spec_for(cfg.kind).load("kernels_engage")(cfg, batch)
+
+
+def training_kernels(requested: str, cfg, batch: int, device: torch.device) -> str:
+    """The kernels a training run of model config ``cfg`` at ``batch`` uses (:func:`resolve_kernels`); ``auto``
+    asks for compiled ones only where one would engage (:func:`engages_for`), so small batches never probe the
+    compiler."""
+    from actionbind.kinds import spec_for
+
+    wanted = requested if requested != "auto" or engages_for(cfg, batch) else "eager"
+    return resolve_kernels(wanted, device, spec_for(cfg.kind).compiled_kernels)
 
 
 def fused_optimizer(kernels: str) -> bool:

@@ -20,7 +20,7 @@ import torch
 from torch.nn import functional as F
 
 from actionbind.kernels.cswm import action_term, node_out, node_pre
-from actionbind.kernels.dispatch import register
+from actionbind.models.dispatch import register
 from actionbind.models.bindings import Copy, Hard, Soft
 
 

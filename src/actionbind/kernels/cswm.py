@@ -25,7 +25,7 @@ from torch.nn import functional as F
 
 from actionbind import kernels
 from actionbind.kernels import batchnorm, edge, mlp as kmlp
-from actionbind.kernels.dispatch import fast_form, register
+from actionbind.models.dispatch import fast_form, register
 from actionbind.models.layers import full_precision
 from actionbind.precision import compute_dtype
 

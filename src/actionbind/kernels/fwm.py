@@ -18,7 +18,7 @@ from torch.nn import functional as F
 
 from actionbind import kernels
 from actionbind.kernels import edge, factored
-from actionbind.kernels.dispatch import register
+from actionbind.models.dispatch import register
 from actionbind.models.layers import full_precision
 from actionbind.precision import compute_dtype
 

@@ -15,7 +15,7 @@ import math
 import torch
 from torch import nn
 
-from actionbind import kernels
+from actionbind.models import dispatch
 from actionbind.models.layers import full_precision, mlp
 
 
@@ -42,7 +42,7 @@ class ActionAttention(nn.Module):
 
     def weights(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Attention over slots: z [B, K, D], action [B, A] -> alpha [B, K] fp32, rows sum to one."""
-        return kernels.implementation(self, "attention.weights", self.plain_weights)(z, action)
+        return dispatch.implementation(self, "attention.weights", self.plain_weights)(z, action)
 
     def plain_weights(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """:meth:`weights` as written: ``softmax_k(<key(z_k), query(a)> * scale)``, logits in fp32."""

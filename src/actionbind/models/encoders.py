@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from actionbind import kernels
+from actionbind.models import dispatch
 from actionbind.models.layers import Stack, full_precision, mlp
 
 
@@ -59,7 +59,7 @@ class Encoder(nn.Module):
 
     def extract(self, obs: torch.Tensor) -> torch.Tensor:
         """Slot maps [B, K, h, w] of float obs [B, C, H, W] in [0, 1] or uint8 obs in [0, 255]."""
-        return kernels.implementation(self, "encoder.extract", self.plain_extract)(obs)
+        return dispatch.implementation(self, "encoder.extract", self.plain_extract)(obs)
 
     def plain_extract(self, obs: torch.Tensor) -> torch.Tensor:
         """:meth:`extract` as written: the Conv2d stack on NCHW frames."""
@@ -69,7 +69,7 @@ class Encoder(nn.Module):
 
     def embed(self, maps: torch.Tensor) -> torch.Tensor:
         """Slot embeddings [B, K, D] fp32 from the flattened maps [B, K, h*w]: the object MLP."""
-        return kernels.implementation(self, "encoder.embed", self.plain_embed)(maps)
+        return dispatch.implementation(self, "encoder.embed", self.plain_embed)(maps)
 
     def plain_embed(self, maps: torch.Tensor) -> torch.Tensor:
         """:meth:`embed` as written, the last Linear in fp32."""

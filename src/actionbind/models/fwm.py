@@ -30,7 +30,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from actionbind import kernels
+from actionbind.models import dispatch
 from actionbind.config import FWMConfig
 from actionbind.kinds import get_binding
 from actionbind.models.layers import Stack, init_conv_xavier, mlp1
@@ -59,7 +59,7 @@ class ObjectEncoder(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Crops [B, K, C, 18, 18] -> latents [B, K, Dz]: CNN, global average pool, FC head."""
         B, K = x.shape[:2]
-        h = kernels.implementation(self, "fwm.cnn", self.plain_cnn)(x.flatten(0, 1))   # [B*K, 64, 1, 1]
+        h = dispatch.implementation(self, "fwm.cnn", self.plain_cnn)(x.flatten(0, 1))   # [B*K, 64, 1, 1]
         h = h.mean((-2, -1))                                    # [B*K, 64] global average pool
         return self.head(h).view(B, K, -1)                      # [B, K, Dz]
 
@@ -99,7 +99,7 @@ class GNNLayer(nn.Module):
         With per-slot weights ``alpha`` [B, K] (from the binding's ``factored_route``, e.g. soft attention's),
         ``node_action`` is one row per sample [B, An] and slot k's action row is ``alpha_k * row``.
         """
-        return kernels.implementation(self, "fwm.layer", self.plain_forward)(y, node_action, edge_action, alpha)
+        return dispatch.implementation(self, "fwm.layer", self.plain_forward)(y, node_action, edge_action, alpha)
 
     def plain_forward(self, y: torch.Tensor, node_action: torch.Tensor, edge_action: torch.Tensor | None = None,
                       alpha: torch.Tensor | None = None) -> torch.Tensor:
@@ -144,10 +144,6 @@ class FactoredWorldModel(nn.Module):
         self.kernels = "eager"
         """The kernels mode (:func:`actionbind.kernels.set_kernels`): ``reference`` routes the action plainly."""
 
-    def kernels_engage(self, batch: int) -> bool:
-        """Whether a training batch of this size reaches the compiled edge kernel's size threshold."""
-        return kernels.engages_factored(batch, self.cfg.num_slots)
-
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
         """Factored states float [B, K, 14, 18, 18] -> latents [B, K, Dz] fp32 (also under autocast)."""
         return self.encoder(obs).float()
@@ -166,7 +162,7 @@ class FactoredWorldModel(nn.Module):
         """What :class:`GNNLayer` takes as the action, as the binding routes it: per-slot rows ``(rows [B, K, An],
         None)``, or ``(row [B, An], weights [B, K])`` whose rows the layer forms implicitly (the fast form of soft
         attention: value and alpha)."""
-        route = kernels.implementation(self, "binding.factored_route", self.binding.factored_route)
+        route = dispatch.implementation(self, "binding.factored_route", self.binding.factored_route)
         return route(self, z, action)
 
     def step(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:

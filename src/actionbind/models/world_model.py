@@ -6,7 +6,7 @@ and the per-slot action rows that the binding (:mod:`actionbind.models.bindings`
     z = E(o),   z'_k = z_k + T(z, route(z, a))_k
 
 This file holds the plain computation (the original code's structure). Where :mod:`actionbind.kernels` has a
-faster form of a step, :func:`actionbind.kernels.implementation` chooses it from the model's kernels mode
+faster form of a step, :func:`actionbind.models.dispatch.implementation` chooses it from the model's kernels mode
 (:func:`actionbind.kernels.set_kernels`); the tests check each fast form against the plain one.
 """
 
@@ -17,7 +17,7 @@ from torch import nn
 
 from actionbind.config import ModelConfig
 from actionbind.kinds import get_binding
-from actionbind import kernels
+from actionbind.models import dispatch
 from actionbind.models.encoders import Encoder
 from actionbind.models.gnn import TransitionGNN
 from actionbind.models.layers import init_conv_xavier
@@ -42,12 +42,6 @@ class WorldModel(nn.Module):
         """The kernels mode (:func:`actionbind.kernels.set_kernels`): ``reference`` runs the plain step and energy."""
         init_conv_xavier(self)
 
-    def kernels_engage(self, batch: int) -> bool:
-        """Whether a training batch of this size reaches a compiled kernel's size threshold."""
-        small = self.cfg.encoder == "small"
-        pixels = 0 if small else self.cfg.image_size ** 2     # medium / large: BatchNorm on full-size maps
-        return kernels.engages(batch, self.cfg.num_slots, small, pixels)
-
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
         """obs float [B, C, H, W] in [0, 1] or uint8 in [0, 255] -> slots [B, K, D] fp32."""
         return self.encoder(obs)
@@ -64,7 +58,7 @@ class WorldModel(nn.Module):
 
     def step(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """One predicted step: z [B, K, D], action [B, A] -> z' [B, K, D] (hard: argmax slot)."""
-        return kernels.implementation(self, "cswm.step", self.plain_step)(z, action)
+        return dispatch.implementation(self, "cswm.step", self.plain_step)(z, action)
 
     def plain_step(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """:meth:`step` as written: ``z + T(z, route(z, a))``."""
@@ -79,5 +73,5 @@ class WorldModel(nn.Module):
     def positive_energy(self, z: torch.Tensor, action: torch.Tensor, z_next: torch.Tensor,
                         norm: float) -> torch.Tensor:
         """H_pos [B] = norm * mean_k ||z_k + dz_k - z'_k||^2; hard: its exact expectation over alpha."""
-        energy = kernels.implementation(self, "binding.positive_energy", self.binding.positive_energy)
+        energy = dispatch.implementation(self, "binding.positive_energy", self.binding.positive_energy)
         return energy(self, z, action, z_next, norm)

@@ -117,7 +117,7 @@ def test_small_batches_and_inference_stay_eager(monkeypatch):
 
 
 def test_kernels_engage_at_training_batches():
-    m = FactoredWorldModel(FWMConfig())                           # K = 6: 30 edges a sample
+    cfg = FWMConfig()                                             # K = 6: 30 edges a sample
     assert spec_for("fwm").compiled_kernels
-    assert m.kernels_engage(256) and not m.kernels_engage(32)
-    assert not FactoredWorldModel(FWMConfig(num_slots=1)).kernels_engage(4096)
+    assert kernels.engages_for(cfg, 256) and not kernels.engages_for(cfg, 32)
+    assert not kernels.engages_for(FWMConfig(num_slots=1), 4096)

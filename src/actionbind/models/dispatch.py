@@ -4,7 +4,7 @@ A model file holds the plain computation of every operation: the maths of the pa
 original code. Where a faster form exists, the call site asks once which one runs::
 
     def step(self, z, action):
-        return kernels.implementation(self, "cswm.step", self.plain_step)(z, action)
+        return dispatch.implementation(self, "cswm.step", self.plain_step)(z, action)
 
 :func:`implementation` answers ``plain`` itself when the module's ``kernels`` mode (set by
 :func:`actionbind.kernels.set_kernels`) is ``reference``, and otherwise the fast form registered for the
@@ -16,8 +16,9 @@ mode. An operation without a fast form for the owner runs ``plain`` in every mod
 Fast forms are registered with :func:`register` under an operation name and, optionally, the owner's class.
 A class-specific form serves that exact class only (a subclass may change the maths, e.g. override a binding's
 ``route``), and a form registered without a class serves every other owner: a new binding that only defines
-``route`` takes the generic fast form built from its ``route``. The forms of this package
-(:mod:`.cswm`, :mod:`.bindings`, :mod:`.fwm`) are imported on the first question, when the models exist.
+``route`` takes the generic fast form built from its ``route``. The forms of :mod:`actionbind.kernels`
+(``cswm``, ``bindings``, ``fwm``) are imported on the first question, when the models exist; the models import
+this module, never the kernels.
 """
 
 from __future__ import annotations
