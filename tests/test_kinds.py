@@ -16,7 +16,7 @@ def test_every_entry_point_of_a_spec_loads(kind):
     spec = spec_for(kind)
     entries = [f.name for f in dataclasses.fields(ModelSpec) if f.name not in ("name", "doc", "legacy_key")
                and isinstance(getattr(spec, f.name), str)]
-    assert len(entries) == 11
+    assert len(entries) == 12
     for field in entries:
         assert spec.load(field) is not None, field
     assert spec.load("config")().kind == kind                                # the config's tag names its spec

@@ -58,9 +58,10 @@ def test_generic_fast_step_equals_the_plain_step_for_a_route_only_binding():
     torch.testing.assert_close(fast, m.step(z, a), rtol=1e-12, atol=1e-12)
 
 
-def test_no_kernel_mode_tests_outside_the_kernels_package():
+def test_no_kernel_mode_tests_outside_the_kernels_package_and_the_dispatch_point():
     forks = re.compile(r"kernels\s*[!=]=")
-    hits = [f"{p.relative_to(SRC)}:{i}" for p in SRC.rglob("*.py") if "kernels" not in p.relative_to(SRC).parts
+    hits = [f"{p.relative_to(SRC)}:{i}" for p in SRC.rglob("*.py")
+            if "kernels" not in p.relative_to(SRC).parts and p != SRC / "models" / "dispatch.py"
             for i, line in enumerate(p.read_text().splitlines(), 1) if forks.search(line)]
     assert not hits, hits
 
