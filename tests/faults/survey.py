@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Callable
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from workspace import prepare  # noqa: E402  (the survey's fixtures, beside this file)
+from workspace import REPO, prepare  # noqa: E402  (the survey's fixtures, beside this file)
 
 PROGRESS = re.compile(r"^[\w/ .+-]+: \d+(/\d+)? [\w ]+( \(\d+%\))?, \d+ s(, |$)")
 """A plain progress line, which may precede an error."""
@@ -200,7 +200,7 @@ def table(outcomes: list[Outcome]) -> str:
              "| case | command | expected | exit | verdict | what it said |", "|---|---|---|---|---|---|"]
     for o in outcomes:
         cmd = " ".join(o.case.argv).replace("{ws}/", "").replace("|", "\\|")
-        said = o.detail.replace("|", "\\|").replace("\n", " ")
+        said = o.detail.replace(str(REPO), "<repository>").replace("|", "\\|").replace("\n", " ")
         lines.append(f"| {o.case.name} | `actionbind {cmd[:90]}` | {o.case.expect} | {o.code} | {o.verdict} | "
                      f"{said[:160]} |")
     return "\n".join(lines) + "\n"
