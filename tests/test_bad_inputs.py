@@ -29,6 +29,7 @@ from actionbind.data.checks import warn_held_out_split, warn_training_split
 from actionbind.data.collect import collect_gridworld
 from actionbind.errors import ActionbindError, ActionbindWarning
 from actionbind.models import build_model
+from tests.faults.workspace import nan_state_id, no_episodes, set_action, variant
 
 PROGRESS = re.compile(r"^[\w/ .-]+: \d+(/\d+)? [\w ]+( \(\d+%\))?, \d+ s, ")
 """A plain progress line (``collect ...: 5/5 episodes (100%), 0 s, ...``), which may precede an error."""
@@ -112,47 +113,18 @@ def test_a_full_disk_in_collect_is_one_line_and_no_partial(tmp_path, monkeypatch
 
 # -- a work folder: small data files, their broken variants, and a run folder of untrained weights ------------
 
-def _variant(src: Path, dst: Path, edit) -> None:
-    shutil.copy(src, dst)
-    with h5py.File(dst, "r+") as f:
-        edit(f)
-
-
-def _set_action(value):
-    def edit(f):
-        a = f["actions"][()]
-        a[0, 3] = value
-        f["actions"][...] = a
-    return edit
-
-
-def _nan_state_id(f):
-    pos = f["positions"][()].astype(np.float32)
-    pos[1, 2, 0, 0] = np.nan
-    del f["positions"]
-    f["positions"] = pos
-
-
-def _no_episodes(f):
-    for k in list(f):
-        empty = f[k][:0]
-        del f[k]
-        f[k] = empty
-    f.attrs["episodes"] = 0
-
-
 @pytest.fixture(scope="module")
 def work(tmp_path_factory):
     d = tmp_path_factory.mktemp("bad")
     ev, tr = d / "data/eval.h5", d / "data/train.h5"
     collect_gridworld("actionbind/ShapesEval-v0", ev, 12, 2, progress=False)
     collect_gridworld("actionbind/ShapesTrain-v0", tr, 2, 1, progress=False)
-    _variant(tr, d / "data/action25.h5", _set_action(25))
-    _variant(ev, d / "data/action-1.h5", _set_action(-1))
-    _variant(ev, d / "data/nan-ids.h5", _nan_state_id)
-    _variant(tr, d / "data/empty.h5", _no_episodes)
-    _variant(tr, d / "data/v99.h5", lambda f: f.attrs.__setitem__("format_version", 99))
-    _variant(ev, d / "data/episodes7.h5", lambda f: f.attrs.__setitem__("episodes", 7))
+    variant(tr, d / "data/action25.h5", set_action(25))
+    variant(ev, d / "data/action-1.h5", set_action(-1))
+    variant(ev, d / "data/nan-ids.h5", nan_state_id)
+    variant(tr, d / "data/empty.h5", no_episodes)
+    variant(tr, d / "data/v99.h5", lambda f: f.attrs.__setitem__("format_version", 99))
+    variant(ev, d / "data/episodes7.h5", lambda f: f.attrs.__setitem__("episodes", 7))
     base = presets.get(presets.TRAIN, "shapes-hard", "train")
     cfg = replace(base, train_data="data/train.h5", eval_data=("data/eval.h5",), epochs=1, batch_size=300,
                   precision="fp32", model=replace(base.model, hidden=8))

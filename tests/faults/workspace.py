@@ -43,13 +43,15 @@ class Planted:
         return os.system, (f"touch {self.marker}",)
 
 
-def _variant(src: Path, dst: Path, edit) -> None:
+def variant(src: Path, dst: Path, edit) -> None:
+    """A copy of the data file ``src`` at ``dst``, changed in place by ``edit(h5py_file)``."""
     shutil.copy(src, dst)
     with h5py.File(dst, "r+") as f:
         edit(f)
 
 
-def _set_action(value):
+def set_action(value):
+    """An edit that sets the fourth action of the first episode to ``value``."""
     def edit(f):
         a = f["actions"][()]
         a[0, 3] = value
@@ -57,14 +59,16 @@ def _set_action(value):
     return edit
 
 
-def _nan_state_id(f):
+def nan_state_id(f):
+    """Make one entry of the state ids (positions) NaN."""
     pos = f["positions"][()].astype(np.float32)
     pos[1, 2, 0, 0] = np.nan
     del f["positions"]
     f["positions"] = pos
 
 
-def _no_episodes(f):
+def no_episodes(f):
+    """Empty every dataset: a file of zero episodes."""
     for k in list(f):
         empty = f[k][:0]
         del f[k]
@@ -83,14 +87,14 @@ def _data(ws: Path) -> None:
     (d / "truncated.h5").write_bytes(tr.read_bytes()[: tr.stat().st_size // 2])
     (d / "a-folder.h5").mkdir(exist_ok=True)
     (d / "text.h5").write_text("episodes,frames\n1,2\n")
-    _variant(tr, d / "action25.h5", _set_action(25))
-    _variant(ev, d / "action-1.h5", _set_action(-1))
-    _variant(ev, d / "nan-ids.h5", _nan_state_id)
-    _variant(tr, d / "no-episodes.h5", _no_episodes)
-    _variant(tr, d / "v99.h5", lambda f: f.attrs.__setitem__("format_version", 99))
-    _variant(ev, d / "episodes7.h5", lambda f: f.attrs.__setitem__("episodes", 7))
-    _variant(ev, d / "no-actions.h5", lambda f: f.__delitem__("actions"))
-    _variant(ev, d / "other-format.h5", lambda f: f.attrs.__setitem__("format", "someone-else"))
+    variant(tr, d / "action25.h5", set_action(25))
+    variant(ev, d / "action-1.h5", set_action(-1))
+    variant(ev, d / "nan-ids.h5", nan_state_id)
+    variant(tr, d / "no-episodes.h5", no_episodes)
+    variant(tr, d / "v99.h5", lambda f: f.attrs.__setitem__("format_version", 99))
+    variant(ev, d / "episodes7.h5", lambda f: f.attrs.__setitem__("episodes", 7))
+    variant(ev, d / "no-actions.h5", lambda f: f.__delitem__("actions"))
+    variant(ev, d / "other-format.h5", lambda f: f.attrs.__setitem__("format", "someone-else"))
     with h5py.File(d / "foreign.h5", "w") as f:              # a valid HDF5 file of no actionbind format
         f["x"] = np.zeros(3)
 

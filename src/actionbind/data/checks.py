@@ -44,18 +44,8 @@ worlds' eval splits come from their own env ids, ``...Eval-v0``)."""
 def warn_held_out_split(path: str | Path, attrs: dict[str, Any]) -> None:
     """Warn (:class:`~actionbind.errors.ActionbindWarning`) when training data is a split the collectors write
     for evaluation: training goes on, but a model trained on its eval episodes scores them as seen."""
-    import warnings
-
-    from actionbind.errors import ActionbindWarning
-
-    marks = [(k, attrs[k]) for k, held in HELD_OUT.items() if attrs.get(k) in held]
-    if "Eval-v" in str(attrs.get("env_id", "")):
-        marks.append(("env_id", attrs["env_id"]))
-    if marks:
-        k, v = marks[0]
-        warnings.warn(f"train data {path} is an evaluation split (attribute {k} = {v!r}); training goes on, but "
-                      "evaluating the model on these episodes will score episodes it has seen",
-                      ActionbindWarning, stacklevel=4)
+    _warn_split(path, attrs, HELD_OUT, "Eval-v", "train data {path} is an evaluation split (attribute {mark}); "
+                "training goes on, but evaluating the model on these episodes will score episodes it has seen")
 
 
 TRAINING = {"split": ("train",), "kind": ("train",)}
@@ -66,17 +56,23 @@ their env ids, ``...Train-v0``)."""
 def warn_training_split(path: str | Path, attrs: dict[str, Any]) -> None:
     """Warn when evaluation data is a split the collectors write for training: its scores would be on episodes
     that a model trained on that split has seen."""
+    _warn_split(path, attrs, TRAINING, "Train-v", "eval data {path} is a training split (attribute {mark}); "
+                "evaluating goes on, but a model trained on this split has seen its episodes")
+
+
+def _warn_split(path: str | Path, attrs: dict[str, Any], table: dict, env_mark: str, message: str) -> None:
+    """The warning ``message`` when an attribute of ``table`` or the env id (containing ``env_mark``) marks the
+    file; ``{mark}`` in it becomes ``key = value``."""
     import warnings
 
     from actionbind.errors import ActionbindWarning
 
-    marks = [(k, attrs[k]) for k, split in TRAINING.items() if attrs.get(k) in split]
-    if "Train-v" in str(attrs.get("env_id", "")):
+    marks = [(k, attrs[k]) for k, split in table.items() if attrs.get(k) in split]
+    if env_mark in str(attrs.get("env_id", "")):
         marks.append(("env_id", attrs["env_id"]))
     if marks:
         k, v = marks[0]
-        warnings.warn(f"eval data {path} is a training split (attribute {k} = {v!r}); evaluating goes on, but a "
-                      "model trained on this split has seen its episodes", ActionbindWarning, stacklevel=4)
+        warnings.warn(message.format(path=path, mark=f"{k} = {v!r}"), ActionbindWarning, stacklevel=5)
 
 
 def _check_actions(path: str | Path, what: str, n_actions: int) -> None:
