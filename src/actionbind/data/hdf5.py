@@ -244,7 +244,8 @@ class EpisodeWriter(PartialFile):
             extras = {k: np.asarray(v)[None] for k, v in extras.items()}
         n = frames.shape[0]
         if frames.dtype != np.uint8 or frames.shape[1:] != f["frames"].shape[1:]:
-            raise ActionbindError(f"frames must be uint8 {f['frames'].shape[1:]}, got {frames.dtype} {frames.shape[1:]}")
+            raise ActionbindError(f"frames must be uint8 {f['frames'].shape[1:]}, "
+                                  f"got {frames.dtype} {frames.shape[1:]}")
         if set(extras) != set(self._extras):
             raise ActionbindError(f"episode extras {sorted(extras)} do not match the declared {sorted(self._extras)}")
         for name, arr in [("frames", frames), ("actions", actions), *extras.items()]:

@@ -11,8 +11,8 @@ Follows FWM §IV-A (``docs/protocol.md``, pick and place):
 * **Action ranking** (Hits@1, MRR): every action of a demo is moved by r (cos th, sin th), r ~ U[0, eps],
   10 copies per demo; a copy whose replay in the simulator still reaches the goal is resampled (up to
   ``max_tries``; the demo is dropped at the cap). The copies do not depend on the model and are cached beside
-  the demo file (:func:`actionbind.data.pickplace.negatives.demo_negatives`). The 11 sequences are rolled out from E(s_0) and ranked by
-  their squared distance to E(s_T) (:func:`actionbind.metrics.ranking.candidate_ranks`); where the true
+  the demo file (:func:`actionbind.data.pickplace.negatives.demo_negatives`). The 11 sequences are rolled out
+  from E(s_0) and ranked by their squared distance to E(s_T) (:func:`actionbind.metrics.ranking.candidate_ranks`); where the true
   sequence stands among its copies (rank counts, the fraction ranked last, the mean fraction of copies
   closer than it, ties) is reported beside Hits@1 (:func:`actionbind.metrics.ranking.rank_diagnostics`),
   and why: each rollout's distance split into its predicted motion from E(s_0) and that motion's alignment
@@ -280,7 +280,8 @@ def save_attention(run_dir: Path, task: str, alpha_enc: list, alpha_roll: list, 
               "length": np.array([len(a) for a in alpha_enc])}
     npz = run_dir / f"attention-{task}.npz"
     atomic_save_npz(npz, arrays)
-    # The check of docs/protocol.md §P8: at a pick alpha peaks on the picked cube, at a place on the held (released) cube.
+    # The check of docs/protocol.md §P8: at a pick alpha peaks on the picked cube, at a place on the held
+    # (released) cube.
     summary = {"demos": E}
     for name, key in (("encoded", "alpha_encoded"), ("rollout", "alpha_rollout")):
         a, ty, cu = arrays[key], arrays["action_type"], arrays["cube"]
