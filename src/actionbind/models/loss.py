@@ -31,8 +31,8 @@ def negative_hinge(z: torch.Tensor, z_neg: torch.Tensor, norm: float, hinge: flo
 
 
 def contrastive_loss(model: WorldModel | FactoredWorldModel, obs: torch.Tensor, action: torch.Tensor,
-                     next_obs: torch.Tensor, perm: torch.Tensor, *, sigma: float = 0.5, hinge: float = 1.0, mode: str = "per_slot",
-                     joint: bool = False) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+                     next_obs: torch.Tensor, perm: torch.Tensor, *, sigma: float = 0.5, hinge: float = 1.0,
+                     mode: str = "per_slot", joint: bool = False) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Loss and its parts for one batch. o_t and o_t+1 are encoded in two passes, each with its own BatchNorm
     batch statistics, or with ``joint`` in one pass over both. The model's kernels (reference, eager, compiled:
     :func:`actionbind.kernels.set_kernels`) decide which computation runs."""
