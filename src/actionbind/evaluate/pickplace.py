@@ -9,16 +9,16 @@ Follows FWM §IV-A (``docs/protocol.md``, pick and place):
   t > 0 only). Per-coordinate, Euclidean, and held-cubes-excluded variants; per task and pooled over the
   zero-shot tasks.
 * **Action ranking** (Hits@1, MRR): every action of a demo is moved by r (cos th, sin th), r ~ U[0, eps],
-  10 copies per demo; a copy whose replay in the simulator still reaches the goal is resampled (up to
-  ``max_tries``; the demo is dropped at the cap). The copies do not depend on the model and are cached beside
-  the demo file (:func:`actionbind.data.pickplace.negatives.demo_negatives`). The 11 sequences are rolled out
-  from E(s_0) and ranked by their squared distance to E(s_T)
-  (:func:`actionbind.metrics.ranking.candidate_ranks`); where the true sequence stands among its copies (rank
-  counts, the fraction ranked last, the mean fraction of copies closer than it, ties) is reported beside Hits@1 (:func:`actionbind.metrics.ranking.rank_diagnostics`),
-  and why: each rollout's distance split into its predicted motion from E(s_0) and that motion's alignment
-  with the true change (``motion``; :func:`actionbind.metrics.ranking.motion_diagnostics`).
-* **Attention** (soft runs): alpha per object at every demo step, from the encoded state E(s_t) and from
-  the rollout's predicted state; saved to ``attention-<task>.npz``/``.json``, a few demos plotted to PNG.
+  10 copies per demo; a copy whose replay in the simulator still reaches the goal is resampled (up to ``max_tries``;
+  the demo is dropped at the cap). The copies do not depend on the model and are cached beside the demo file
+  (:func:`actionbind.data.pickplace.negatives.demo_negatives`). The 11 sequences are rolled out from E(s_0) and ranked
+  by their squared distance to E(s_T) (:func:`actionbind.metrics.ranking.candidate_ranks`); where the true sequence
+  stands among its copies (rank counts, the fraction ranked last, the mean fraction of copies closer than it, ties) is
+  reported beside Hits@1 (:func:`actionbind.metrics.ranking.rank_diagnostics`), and why: each rollout's distance split
+  into its predicted motion from E(s_0) and that motion's alignment with the true change (``motion``;
+  :func:`actionbind.metrics.ranking.motion_diagnostics`).
+* **Attention** (soft runs): alpha per object at every demo step, from the encoded state E(s_t) and from the rollout's
+  predicted state; saved to ``attention-<task>.npz``/``.json``, a few demos plotted to PNG.
 """
 
 from __future__ import annotations
