@@ -31,27 +31,27 @@ _BOX = "│╭╮╰╯┃┏┓┗┛"
 
 def flags_or_usage_error(parse, prog: str):
     """``parse()`` (a ``tyro.cli`` call) with tyro's boxed parse error turned into one :class:`UsageError` line:
-    the box's title and first paragraph, tyro's "perhaps you meant" flags, and where the full help is. Help
-    output (exit 0) passes through unchanged."""
+    the box's first paragraph, tyro's "perhaps you meant" flags, and where the full help is. Help output (exit
+    0) and anything else tyro prints pass through unchanged."""
     import contextlib
     import io
     import sys
 
-    buffer = io.StringIO()
+    buffer, failed = io.StringIO(), False
     try:
         with contextlib.redirect_stderr(buffer):
             return parse()
     except SystemExit as e:
-        if e.code in (0, None):
-            sys.stderr.write(buffer.getvalue())
-            raise
-        raise UsageError(one_line(buffer.getvalue(), prog)) from None
+        failed = e.code not in (0, None)
+        if failed:
+            raise UsageError(_box_line(buffer.getvalue(), prog)) from None
+        raise
     finally:
-        if not sys.exc_info()[0]:
+        if not failed:
             sys.stderr.write(buffer.getvalue())
 
 
-def one_line(box: str, prog: str) -> str:
+def _box_line(box: str, prog: str) -> str:
     """tyro's error box (paragraphs split by rules) as one line."""
     sections, current = [], []
     for raw in box.splitlines():

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -11,7 +10,7 @@ import time
 from pathlib import Path
 
 from survey import Case
-from workspace import REPO, TINY
+from workspace import TINY, program_env
 
 E, W, OK = "error", "warning", "ok"
 TRAIN = ("train", "shapes-hard", "--train-data", "data/train.h5", "--eval-data", "data/eval.h5", "--epochs", "1",
@@ -63,9 +62,8 @@ def resumes_whole(run: str, epochs: int):
 
 # -- whole programs -------------------------------------------------------------------------------------------
 
-def _program(ws: Path, args, wait: float = 900) -> subprocess.Popen:
-    env = {**os.environ, "PYTHONPATH": str(REPO / "src") + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    return subprocess.Popen([sys.executable, "-m", "actionbind", *args], cwd=ws, env=env, text=True,
+def _program(ws: Path, args) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "actionbind", *args], cwd=ws, env=program_env(), text=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
 
 
@@ -122,7 +120,7 @@ def while_locked(lock_path: str, what: str, args):
             [sys.executable, "-c", "import sys, time\nfrom actionbind import runs\n"
              f"with runs.Lock({str(ws / lock_path)!r}, {what!r}):\n    print('held', flush=True)\n"
              "    time.sleep(120)\n"], cwd=ws, text=True, stdout=subprocess.PIPE,
-            env={**os.environ, "PYTHONPATH": str(REPO / "src")})
+            env=program_env())
         hold.stdout.readline()
         try:
             return _finish(_program(ws, args), start)
@@ -146,9 +144,8 @@ def closed_pipe(args):
     """``actionbind ARGS | head -1``."""
     def program(ws: Path):
         start = time.monotonic()
-        env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
         done = subprocess.run(f"{sys.executable} -m actionbind {' '.join(args)} | head -1", shell=True, cwd=ws,
-                              env=env, capture_output=True, text=True, timeout=300)
+                              env=program_env(), capture_output=True, text=True, timeout=300)
         return (0 if "Traceback" not in done.stderr else 1), done.stderr, time.monotonic() - start
     return program
 
@@ -188,7 +185,8 @@ def collect() -> list[Case]:
         Case("collect/out-empty", (*c, "", "--episodes", "2"), E),
         Case("collect/out-read-only", (*c, "ro/x.h5", "--episodes", "2"), E, read_only=("ro",),
              check=nothing_left("ro")),
-        Case("collect/out-exists", (*c, "out/replaced.h5", "--episodes", "2"), W, program=collect_twice("out/replaced.h5")),
+        Case("collect/out-exists", (*c, "out/replaced.h5", "--episodes", "2"), W,
+             program=collect_twice("out/replaced.h5")),
         Case("collect/out-no-suffix", (*c, "out/x", "--episodes", "2"), OK),
         Case("collect/disk-full", (*c, "out/full.h5", "--episodes", "40"), E, limit_bytes=200_000,
              check=nothing_left("out")),
@@ -361,7 +359,8 @@ def sweep() -> list[Case]:
         Case("sweep/while-sweep-locked", ("sweep", "shapes-hard", "--out", "out/sweep-busy"), E,
              program=while_locked("out/sweep-busy/.lock", "sweep folder out/sweep-busy",
                                   ("sweep", "shapes-hard", "--out", "out/sweep-busy", "--results", "out/res-b",
-                                   "--seeds", "0", "--max-hours", "0.01"))),
+                                   "--seeds", "0", "--max-hours", "0.01", "--train-data", "data/train.h5",
+                                   "--eval-data", "data/eval.h5", *TINY[:-2]))),
     ]
 
 

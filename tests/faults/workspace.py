@@ -23,11 +23,15 @@ TINY = ("--model.hidden", "32", "--model.cnn-hidden", "8", "--model.value-dim", 
 """Flags that make a Shapes training of one epoch on 6 episodes take seconds."""
 
 
+def program_env() -> dict[str, str]:
+    """The environment of the survey's programs: this checkout's package first on the path."""
+    return {**os.environ, "PYTHONPATH": str(REPO / "src") + os.pathsep + os.environ.get("PYTHONPATH", "")}
+
+
 def cli(ws: Path, *args: str, check: bool = True) -> subprocess.CompletedProcess:
     """``actionbind ARGS`` as a program in ``ws``."""
-    env = {**os.environ, "PYTHONPATH": str(REPO / "src") + os.pathsep + os.environ.get("PYTHONPATH", "")}
     done = subprocess.run([sys.executable, "-m", "actionbind", *args], cwd=ws, capture_output=True, text=True,
-                          env=env, timeout=900)
+                          env=program_env(), timeout=900)
     if check and done.returncode:
         raise RuntimeError(f"actionbind {' '.join(args)} failed: {done.stderr[-2000:]}")
     return done

@@ -28,6 +28,7 @@ import warnings
 import torch
 
 from actionbind.errors import ActionbindError
+from actionbind.kinds import spec_for
 from actionbind.models.dispatch import fast_form, implementation, register  # noqa: F401 (the API)
 
 KERNELS = ("reference", "eager", "compiled")
@@ -118,11 +119,6 @@ def engages(batch: int, num_slots: int, patch_encoder: bool = True, bn_pixels: i
             or batch * num_slots * (num_slots - 1) >= MIN_EDGES or batch * bn_pixels >= MIN_BN_ROWS)
 
 
-def engages_factored(batch: int, num_slots: int) -> bool:
-    """Whether a factored-model training batch of this size reaches the compiled edge kernel's threshold."""
-    return num_slots > 1 and batch * num_slots * (num_slots - 1) >= MIN_FWM_EDGES
-
-
 def engages_cswm(cfg, batch: int) -> bool:
     """Whether an image model of ``cfg`` (a ModelConfig) trained at ``batch`` reaches a compiled kernel's size
     threshold: the small encoder gathers patches, the medium and large run BatchNorm on full-size maps."""
@@ -132,14 +128,13 @@ def engages_cswm(cfg, batch: int) -> bool:
 
 def engages_fwm(cfg, batch: int) -> bool:
     """Whether a factored model of ``cfg`` (an FWMConfig) trained at ``batch`` reaches the edge kernel's threshold."""
-    return engages_factored(batch, cfg.num_slots)
+    K = cfg.num_slots
+    return K > 1 and batch * K * (K - 1) >= MIN_FWM_EDGES
 
 
 def engages_for(cfg, batch: int) -> bool:
     """Whether a model of ``cfg`` trained at ``batch`` reaches a compiled kernel's size threshold (its kind's
     ``kernels_engage``)."""
-    from actionbind.kinds import spec_for
-
     return spec_for(cfg.kind).load("kernels_engage")(cfg, batch)
 
 
@@ -147,8 +142,6 @@ def training_kernels(requested: str, cfg, batch: int, device: torch.device) -> s
     """The kernels a training run of model config ``cfg`` at ``batch`` uses (:func:`resolve_kernels`); ``auto``
     asks for compiled ones only where one would engage (:func:`engages_for`), so small batches never probe the
     compiler."""
-    from actionbind.kinds import spec_for
-
     wanted = requested if requested != "auto" or engages_for(cfg, batch) else "eager"
     return resolve_kernels(wanted, device, spec_for(cfg.kind).compiled_kernels)
 
