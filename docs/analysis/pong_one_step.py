@@ -3,12 +3,17 @@
 Encodes the first two observations of every test episode, predicts one step, ranks each prediction among all
 targets (mask dedup on the RAM), and splits the result by what tells the targets apart: the ball and the
 computer's paddle (RAM bytes 49, 50, 54) or only the agent's paddle (byte 51). A linear probe of the agent's
-paddle fitted on the target embeddings then says whether the encoder or the transition loses it.
+paddle fitted on the target embeddings then says whether the encoder or the transition loses it. Last, over the
+steps 1-9 of every episode (where the paddle's previous position is in the RAM), how much of the paddle's move the
+action, its velocity in the two stacked frames, and both determine (group means fitted on the training split's RAM),
+and how much of each the model's predicted move carries.
 
-    python docs/analysis/pong_one_step.py [data/pong-test.h5] [ROW]
+    python docs/analysis/pong_one_step.py [data/pong-test.h5] [ROW or RUN_FOLDER] [data/pong-train.h5]
 """
 
 import sys
+from collections import defaultdict
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -22,9 +27,108 @@ def r2(pred: np.ndarray, true: np.ndarray) -> float:
     return float(1 - ((pred - true) ** 2).sum() / ((true - true.mean()) ** 2).sum())
 
 
-def main(path: str = "data/pong-test.h5", row: str = "pong-cswm") -> None:
+def group_mean(keys_fit: np.ndarray, y_fit: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """E[y | key] fitted on (keys_fit, y_fit), read at keys (the overall mean for a key never seen)."""
+    sums: dict = defaultdict(lambda: [0.0, 0])
+    for k, y in zip(map(tuple, keys_fit), y_fit):
+        sums[k][0] += y
+        sums[k][1] += 1
+    overall = float(y_fit.mean())
+    return np.array([sums[k][0] / sums[k][1] if k in sums else overall for k in map(tuple, keys)])
+
+
+def mlp_probe_r2(z: np.ndarray, y: np.ndarray, fit: np.ndarray, steps: int = 3000, seed: int = 0) -> float:
+    """Held-out R² of a two-hidden-layer MLP (256 wide, Adam 1e-3, batches of 256) fitted to predict y from z on
+    the rows ``fit`` and read on the others: whether y is in z at all, not only linearly."""
+    gen = torch.Generator().manual_seed(seed)
+    zt, yt = torch.as_tensor(z, dtype=torch.float32), torch.as_tensor(y, dtype=torch.float32)
+    mu, sd, ym, ys = zt[fit].mean(0), zt[fit].std(0) + 1e-6, yt[fit].mean(), yt[fit].std() + 1e-6
+    zn, yn, rows = (zt - mu) / sd, (yt - ym) / ys, torch.as_tensor(np.flatnonzero(fit))
+    torch.manual_seed(seed)
+    net = torch.nn.Sequential(torch.nn.Linear(z.shape[1], 256), torch.nn.ReLU(), torch.nn.Linear(256, 256),
+                              torch.nn.ReLU(), torch.nn.Linear(256, 1))
+    opt = torch.optim.Adam(net.parameters(), 1e-3)
+    for _ in range(steps):
+        idx = rows[torch.randint(len(rows), (256,), generator=gen)]
+        loss = (net(zn[idx]).squeeze(-1) - yn[idx]).pow(2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        pred = net(zn[~torch.as_tensor(fit)]).squeeze(-1) * ys + ym
+    return r2(pred.numpy(), y[~fit])
+
+
+def moves(ram: np.ndarray, actions: np.ndarray, first: int = 1, last: int = 9) -> dict:
+    """Steps first..last of each episode flattened, episode-major: the agent paddle's previous (from step 1 on),
+    current and next RAM position and the action."""
+    y, t = ram[:, :, 51].astype(float), np.arange(first, last + 1)
+    return {"prev": y[:, np.maximum(t - 1, 0)].ravel(), "cur": y[:, t].ravel(), "next": y[:, t + 1].ravel(),
+            "act": actions[:, t].ravel().astype(float)}
+
+
+def move_split(run, frames, actions, ram, train_path: str, probe) -> None:
+    with h5py.File(train_path) as f:
+        fit = moves(f["ram"][()], f["actions"][()])
+    te = moves(ram, actions)
+    dy, dy_fit = te["next"] - te["cur"], fit["next"] - fit["cur"]
+    keys = {"action": ["act"], "velocity": ["prev", "cur"], "both": ["prev", "cur", "act"]}
+    means = {n: group_mean(np.stack([fit[c] for c in k], 1), dy_fit, np.stack([te[c] for c in k], 1))
+             for n, k in keys.items()}
+    print("agent paddle move (steps 1-9) explained by group means fitted on train, R²: "
+          + ", ".join(f"{n} {r2(m, dy):.3f}" for n, m in means.items()))
+    hat, zs, preds = [], [], []
+    with torch.no_grad():
+        for t in range(1, 10):
+            obs = np.concatenate([frames[:, t], frames[:, t + 1]], 1)
+            a = torch.nn.functional.one_hot(torch.as_tensor(actions[:, t]).long(), 6).float()
+            z = run.encode(obs)
+            zs.append(z.flatten(1).numpy())
+            preds.append(run.step(z, a).flatten(1).numpy())
+            hat.append(probe(preds[-1]) - probe(zs[-1]))
+    ranks = positive_ranks(zs[1], preds[0], ids=ram[:, 2], dedup="mask")
+    print(f"one-step Hits@1 from step 1 (obs_1 -> obs_2, as the ceilings below): {np.mean(ranks == 0):.3f}")
+    hat = np.stack(hat, 1).ravel()                                      # [N * 9], episode-major as te
+    z = np.stack(zs, 1).reshape(len(hat), -1)
+    vel, half = te["cur"] - te["prev"], np.arange(len(hat)) < len(hat) // 2
+    fit_half = np.c_[z[half], np.ones(half.sum())]
+    w, *_ = np.linalg.lstsq(fit_half, vel[half], rcond=None)
+    held = r2(np.c_[z[~half], np.ones((~half).sum())] @ w, vel[~half])
+    print(f"agent paddle velocity (current minus previous frame, std {vel.std():.1f}), probes of the start embedding "
+          f"fitted on the first half of the episodes, R² on the second: linear {held:.3f}, MLP "
+          f"{mlp_probe_r2(z, vel, half):.3f} (the position: MLP {mlp_probe_r2(z, te['cur'], half):.3f})")
+    print(f"predicted move: correlation with the true move {np.corrcoef(hat, dy)[0, 1]:.3f}; with the part the "
+          + ", ".join(f"{n} determines {np.corrcoef(hat, m)[0, 1]:.3f}" for n, m in means.items()))
+    per = [f"{int(a)}: {dy[te['act'] == a].mean():+.1f} / {hat[te['act'] == a].mean():+.1f}" for a in range(6)]
+    print("mean move per action, true / predicted (RAM units; RIGHT = 2 moves up): " + ", ".join(per))
+
+
+def ceilings(ram: np.ndarray, actions: np.ndarray, train_path: str) -> dict[tuple[int, str], float]:
+    """One-step Hits@1 of transitions that predict the ball and the computer's paddle exactly and the agent's
+    paddle as E[next | key], ranked as the records rank; keyed by (start step, what the paddle is predicted from).
+    The group means are fitted on the training split's step 0 for step 0 (whose velocity the warm-start policy
+    set) and on its steps 1..9 (random actions) for step 1."""
+    out = {}
+    with h5py.File(train_path) as f:
+        fits = {0: moves(f["ram"][()], f["actions"][()], 0, 0), 1: moves(f["ram"][()], f["actions"][()])}
+    y = ram[:, :, 51].astype(float)
+    for t, name, cols in ((0, "position and action (no velocity)", ["cur", "act"]),
+                          (1, "position and action (no velocity)", ["cur", "act"]),
+                          (1, "position, velocity and action", ["prev", "cur", "act"]), (1, "the RAM itself", None)):
+        now = {"prev": y[:, max(t - 1, 0)], "cur": y[:, t], "act": actions[:, t].astype(float)}
+        fit = fits[t]
+        paddle = y[:, t + 1] if cols is None else group_mean(np.stack([fit[c] for c in cols], 1), fit["next"],
+                                                             np.stack([now[c] for c in cols], 1))
+        exact = 1000.0 * ram[:, t + 1][:, [49, 50, 54]]                 # the ball and computer paddle, exact
+        ranks = positive_ranks(np.c_[exact, y[:, t + 1]], np.c_[exact, paddle], ids=ram[:, t + 1], dedup="mask")
+        out[t, name] = float(np.mean(ranks == 0))
+        print(f"ceiling, step {t} -> {t + 1}, agent paddle predicted from {name}: Hits@1 {out[t, name]:.3f}")
+    return out
+
+
+def main(path: str = "data/pong-test.h5", row: str = "pong-cswm", train_path: str = "data/pong-train.h5") -> None:
     torch.set_num_threads(1)
-    run = actionbind.load_pretrained(row)
+    run = actionbind.load_run(row) if Path(row).is_dir() else actionbind.load_pretrained(row)
     with h5py.File(path) as f:
         frames, actions, ram = f["frames"][()], f["actions"][()], f["ram"][()]
     obs0 = np.concatenate([frames[:, 0], frames[:, 1]], 1)             # [N, 6, 50, 50]: two frames stacked
@@ -57,6 +161,8 @@ def main(path: str = "data/pong-test.h5", row: str = "pong-cswm") -> None:
     dy, dy_hat = y1 - y0, probe(zp) - probe(z0n)
     print(f"agent paddle one-step change: std {dy.std():.1f} RAM units (median |change| {np.median(np.abs(dy)):.0f}); "
           f"correlation of the predicted change with it {np.corrcoef(dy, dy_hat)[0, 1]:.3f}")
+    move_split(run, frames, actions, ram, train_path, probe)
+    ceilings(ram, actions, train_path)
 
 
 if __name__ == "__main__":

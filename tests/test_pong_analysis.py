@@ -1,0 +1,71 @@
+"""``docs/analysis/pong_one_step.py``: its ceilings rank as the records do and tell a paddle whose move needs its
+velocity from one whose move the action alone decides."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "docs" / "analysis" / "pong_one_step.py"
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("pong_one_step", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _episodes(momentum: float, n: int = 400, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """RAM [n, 11, 128] and actions [n, 10]: ball and computer paddle shared by groups of 20 episodes, so that
+    only the agent's paddle (byte 51) separates most targets; its move is 6 units per action plus ``momentum``
+    times its last move."""
+    rng = np.random.default_rng(seed)
+    ram = np.zeros((n, 11, 128), np.uint8)
+    actions = rng.integers(0, 3, (n, 10))
+    ram[:, :, [49, 50, 54]] = (np.arange(n) // 20)[:, None, None] * 3 + np.arange(11)[None, :, None]
+    y = rng.integers(80, 120, n).astype(float)
+    v = rng.choice([-6.0, 0.0, 6.0], n)
+    for t in range(11):
+        ram[:, t, 51] = y
+        if t < 10:
+            v = momentum * v + 6.0 * (actions[:, t] - 1)
+            y = y + v
+    return ram, actions
+
+
+@pytest.mark.parametrize("momentum", [0.0, 1.0])
+def test_ceilings_separate_the_velocity_blind_from_the_velocity_aware_transition(tmp_path, momentum):
+    mod = _load()
+    ram, actions = _episodes(momentum)
+    train = tmp_path / "train.h5"
+    with h5py.File(train, "w") as f:
+        f["ram"], f["actions"] = ram, actions
+    got = mod.ceilings(ram, actions, str(train))
+    blind = got[1, "position and action (no velocity)"]
+    assert got[1, "the RAM itself"] == 1.0
+    assert got[1, "position, velocity and action"] == 1.0
+    if momentum:
+        assert blind < 0.6                      # the same position and action lead to three places
+    else:
+        assert blind == 1.0                     # the action alone decides the move
+
+
+def test_group_mean_reads_the_fitted_means_and_the_overall_mean_for_unseen_keys():
+    mod = _load()
+    keys = np.array([[0, 1], [0, 1], [2, 3]])
+    got = mod.group_mean(keys, np.array([1.0, 3.0, 10.0]), np.array([[0, 1], [2, 3], [9, 9]]))
+    np.testing.assert_allclose(got, [2.0, 10.0, 14.0 / 3])
+
+
+def test_mlp_probe_finds_a_nonlinear_signal_and_not_an_absent_one():
+    mod = _load()
+    rng = np.random.default_rng(0)
+    z = rng.normal(size=(2000, 4))
+    fit = np.arange(2000) < 1000
+    assert mod.mlp_probe_r2(z, np.abs(z[:, 0]) + z[:, 1] ** 2, fit, steps=300) > 0.8
+    assert mod.mlp_probe_r2(z, rng.normal(size=2000), fit, steps=300) < 0.1
