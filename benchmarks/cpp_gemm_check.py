@@ -54,7 +54,8 @@ def main(sizes: list[int]) -> None:
             t_template = seconds(bmm, a, b)
             t_onednn = seconds(torch.mm, a[0], b[0])
             verdict = "ok" if err < (3e-2 if dtype == torch.bfloat16 else 1e-4) else "WRONG"
-            print(f"{str(dtype):15s} N={n:6d}  rel. max error {err:8.1e} {verdict:5s}  template {1e3 * t_template:6.2f} ms"
+            print(f"{str(dtype):15s} N={n:6d}  rel. max error {err:8.1e} {verdict:5s}  "
+                  f"template {1e3 * t_template:6.2f} ms"
                   f"  oneDNN mm {1e3 * t_onednn:6.2f} ms", flush=True)
 
 

@@ -121,7 +121,8 @@ def test_bench_smoke(tmp_path):
     res = json.loads((tmp_path / "b.json").read_text())
     assert {r["path"] for r in res["training"]} == {"fast", "reference"}
     # hard attention is not a factored-model binding: fwm rows are soft only
-    assert {(r["encoder"], r["model"]) for r in res["training"]} == {("small", "hard"), ("small", "soft"), ("fwm", "soft")}
+    pairs = {(r["encoder"], r["model"]) for r in res["training"]}
+    assert pairs == {("small", "hard"), ("small", "soft"), ("fwm", "soft")}
     # one ratio per fast row; compiled kernels add an eager-kernel row (and its ratio) per C-SWM model and
     # precision; the factored model stays eager
     fast = [r for r in res["training"] if r["path"] == "fast"]

@@ -17,15 +17,16 @@ def pp_dir(pickplace_tiny):
 
 def test_train_resume_eval_soft(pp_dir):
     d = pp_dir
-    p = run("train", "pickplace-soft-l2", "--train-data", "data/train.h5", "--eval-data", "", "--epochs", "1", "--batch-size", "16",
-            "--run-name", "soft", "--device", "cpu", cwd=d)
+    p = run("train", "pickplace-soft-l2", "--train-data", "data/train.h5", "--eval-data", "", "--epochs", "1",
+            "--batch-size", "16", "--run-name", "soft", "--device", "cpu", cwd=d)
     assert "run folder: runs/soft" in p.stdout
     cfg = json.loads((d / "runs/soft/config.json").read_text())
     assert cfg["model"]["kind"] == "fwm" and cfg["model"]["layers"] == 2 and cfg["lr"] == 5e-5
     run("train", "--resume", "runs/soft", cwd=d)                       # finished: resumes to a no-op
     p = run("eval", "runs/soft", "--data", "data/demos.h5", "--copies", "2", "--eps-cm", "2", "3",
             "--attention-demos", "2", "--device", "cpu", cwd=d)
-    assert "three-towers" in p.stdout and "zero-shot (pooled)" in p.stdout and "paper (Fig. 1" in p.stdout and " closer " in p.stdout
+    for part in ("three-towers", "zero-shot (pooled)", "paper (Fig. 1", " closer "):
+        assert part in p.stdout
     res = json.loads((d / "runs/soft/eval.json").read_text())
     task = res["tasks"]["three-towers"]
     pos = task["position"]
@@ -36,7 +37,8 @@ def test_train_resume_eval_soft(pp_dir):
     diag = rk["diagnostics"]
     assert sum(diag["rank_counts"]) == diag["rows"] == rk["demos"] and diag["candidates"] == 3
     assert diag["rank_counts"][0] / rk["demos"] == pytest.approx(rk["hits@1"]) and 0 <= diag["negatives_closer"] <= 1
-    assert res["zero_shot"]["ranking"]["3cm"]["diagnostics"]["rank_counts"] == diag["rank_counts"]   # one zero-shot task
+    # one zero-shot task
+    assert res["zero_shot"]["ranking"]["3cm"]["diagnostics"]["rank_counts"] == diag["rank_counts"]
     att = json.loads((d / "runs/soft/attention-three-towers.json").read_text())
     assert att["demos"] == 2 and 0 <= att["encoded_pick_weight_on_cube"] <= 1
     z = np.load(d / "runs/soft/attention-three-towers.npz")
@@ -48,8 +50,8 @@ def test_train_resume_eval_soft(pp_dir):
 
 def test_train_eval_baseline_without_simulator(pp_dir):
     d = pp_dir
-    run("train", "pickplace-fwm-l1", "--train-data", "data/train.h5", "--eval-data", "", "--epochs", "1", "--batch-size", "32",
-        "--run-name", "fwm", "--encode-passes", "joint", "--device", "cpu", cwd=d)
+    run("train", "pickplace-fwm-l1", "--train-data", "data/train.h5", "--eval-data", "", "--epochs", "1",
+        "--batch-size", "32", "--run-name", "fwm", "--encode-passes", "joint", "--device", "cpu", cwd=d)
     assert json.loads((d / "runs/fwm/config.json").read_text())["encode_passes"] == "joint"
     p = run("eval", "runs/fwm", "--data", "data/demos.h5", "--copies", "3", "--no-simulate", "--probe-epochs", "1",
             "--device", "cpu", cwd=d)

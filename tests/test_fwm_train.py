@@ -16,8 +16,9 @@ from actionbind.errors import ActionbindError
 
 def tiny(d, model=None, **kw):
     base = presets.get(presets.TRAIN, "pickplace-soft-l2", "train")
-    return replace(base, train_data=str(d / "data/train.h5"), eval_data=(), out_dir=str(d / "runs-train"), batch_size=16,
-                   device="cpu", model=model or replace(base.model, hidden=32, edge_dim=16, value_dim=16), **kw)
+    return replace(base, train_data=str(d / "data/train.h5"), eval_data=(), out_dir=str(d / "runs-train"),
+                   batch_size=16, device="cpu",
+                   model=model or replace(base.model, hidden=32, edge_dim=16, value_dim=16), **kw)
 
 
 def test_resume_continues_identically(pickplace_tiny):

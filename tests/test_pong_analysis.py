@@ -69,3 +69,18 @@ def test_mlp_probe_finds_a_nonlinear_signal_and_not_an_absent_one():
     fit = np.arange(2000) < 1000
     assert mod.mlp_probe_r2(z, np.abs(z[:, 0]) + z[:, 1] ** 2, fit, steps=300) > 0.8
     assert mod.mlp_probe_r2(z, rng.normal(size=2000), fit, steps=300) < 0.1
+
+
+def test_frames_check_matches_the_frame_to_its_step_and_not_the_next():
+    mod = _load()
+    ram, _ = _episodes(momentum=1.0, n=40)
+    ram[:, :, 51] = np.random.default_rng(1).integers(60, 180, (40, 11))
+    frames = np.zeros((40, 12, 3, 50, 50), np.uint8)
+    for lag, expect_high in ((0, True), (1, False)):
+        frames[:] = 0
+        for e in range(40):
+            for t in range(11 - lag):
+                row = int(ram[e, t + lag, 51]) // 4                # frame t + 1 drawn from step t + lag
+                frames[e, t + 1, :, row:row + 4, 44] = np.array([92, 186, 92], np.uint8)[:, None]
+        corr = mod.frames_show_the_paddle(frames, ram)
+        assert (corr > 0.99) if expect_high else (corr < 0.5)

@@ -23,8 +23,8 @@ def start(args, cwd):
     err: list[str] = []
     # os.read returns what has been written so far (a progress line is shorter than a fixed-size read)
     fd = p.stderr.fileno()
-    threading.Thread(target=lambda: err.extend(b.decode(errors="replace") for b in iter(lambda: os.read(fd, 4096), b"")),
-                     daemon=True).start()
+    chunks = iter(lambda: os.read(fd, 4096), b"")
+    threading.Thread(target=lambda: err.extend(b.decode(errors="replace") for b in chunks), daemon=True).start()
     return p, err
 
 

@@ -234,7 +234,8 @@ def test_evaluate_unseen_queries(shapes_data, tmp_path):
     ev = load_episodes(shapes_data[1])
     half = tmp_path / "half.h5"
     with EpisodeWriter(half, env_id="actionbind/ShapesTrain-v0", seed=0, steps=ev.steps,
-                       frame_shape=ev.frames.shape[2:], extras={"positions": (ev.extras["positions"].shape[2:], np.int8)},
+                       frame_shape=ev.frames.shape[2:],
+                       extras={"positions": (ev.extras["positions"].shape[2:], np.int8)},
                        state_id="positions") as w:
         w.append(ev.frames[:20], ev.actions[:20], positions=ev.extras["positions"][:20])
     run = train_mod.train(tiny_cfg(shapes_data[0], tmp_path, epochs=1), progress=False)

@@ -126,6 +126,19 @@ def ceilings(ram: np.ndarray, actions: np.ndarray, train_path: str) -> dict[tupl
     return out
 
 
+def frames_show_the_paddle(frames: np.ndarray, ram: np.ndarray, episodes: int = 300) -> float:
+    """Correlation of the agent paddle's row in frame t + 1 (centroid of its green pixels, (92, 186, 92) within 60)
+    with RAM byte 51 of step t, over frames with the paddle fully on the screen: that both stacked frames show it."""
+    f = frames[:episodes].astype(float).transpose(0, 1, 3, 4, 2)          # [E, 12, 50, 50, RGB]
+    green = (np.sqrt(((f - [92.0, 186.0, 92.0]) ** 2).sum(-1)) < 60).astype(float)
+    cols = np.argsort(green.sum((0, 1, 2)))[-3:]                        # the paddle's columns
+    band = green[..., cols].sum(-1)                                     # [E, 12, rows]
+    row = (band * np.arange(band.shape[-1])).sum(-1) / np.maximum(band.sum(-1), 1e-9)
+    y = ram[:episodes, :, 51].astype(float)                             # [E, 11]: step t is frame t + 1
+    keep = (band[:, 1:].sum(-1) > 0) & (y > 50) & (y < 190)
+    return float(np.corrcoef(row[:, 1:][keep], y[keep])[0, 1])
+
+
 def main(path: str = "data/pong-test.h5", row: str = "pong-cswm", train_path: str = "data/pong-train.h5") -> None:
     torch.set_num_threads(1)
     run = actionbind.load_run(row) if Path(row).is_dir() else actionbind.load_pretrained(row)
@@ -161,6 +174,8 @@ def main(path: str = "data/pong-test.h5", row: str = "pong-cswm", train_path: st
     dy, dy_hat = y1 - y0, probe(zp) - probe(z0n)
     print(f"agent paddle one-step change: std {dy.std():.1f} RAM units (median |change| {np.median(np.abs(dy)):.0f}); "
           f"correlation of the predicted change with it {np.corrcoef(dy, dy_hat)[0, 1]:.3f}")
+    print(f"the agent paddle's row in frame t + 1 against RAM byte 51 of step t: correlation "
+          f"{frames_show_the_paddle(frames, ram):.4f}")
     move_split(run, frames, actions, ram, train_path, probe)
     ceilings(ram, actions, train_path)
 

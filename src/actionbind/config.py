@@ -431,7 +431,8 @@ class FWMEvalConfig:
     workers: int = 1
     """Processes replaying perturbed copies, one simulator each (the copies do not depend on it)."""
     negatives_cache: str = "auto"
-    """Cache of the simulated copies (model-independent): auto (<demos>.negatives/ beside each file), "" off, or a folder."""
+    """Cache of the simulated copies (model-independent): auto (<demos>.negatives/ beside each file), "" off, or a
+    folder."""
     attention_demos: int = 3
     """Soft attention: demos per file plotted to attention-<task>.png (weights of all demos go to the .npz)."""
     seed: int = 0

@@ -120,7 +120,8 @@ TRAIN: dict[str, tuple[str, TrainConfig]] = {
     "shapes-cswm-demo": ("the demo's C-SWM: Shapes, hidden width 128, lr 1e-3, 10 epochs (not a paper setting)",
                          replace(_shapes, epochs=10, lr=1e-3, model=ModelConfig(binding="copy", hidden=128))),
     "shapes-hard-demo": ("the demo's hard attention: Shapes, hidden width 128, lr 1e-3, 10 epochs (not a paper "
-                         "setting)", replace(_shapes, epochs=10, lr=1e-3, model=ModelConfig(binding="hard", hidden=128))),
+                         "setting)",
+                         replace(_shapes, epochs=10, lr=1e-3, model=ModelConfig(binding="hard", hidden=128))),
     **{f"{g}-{b}": (f"Table 1, {name}, {label}", _atari(g, binding))
        for g, name in (("pong", "Pong"), ("spaceinvaders", "Space Invaders"))
        for b, binding, label in (("cswm", "copy", "C-SWM"), ("soft", "soft", "Soft attention"),

@@ -209,7 +209,8 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
         tb.add_text("config", "```\n" + json.dumps(to_dict(cfg), indent=2) + "\n```")
     # -- loop ----------------------------------------------------------------------------------------
     batches = math.ceil(N / cfg.batch_size)
-    bar = progress_bar(total=(cfg.epochs - start_epoch) * batches, desc=run_dir.name, unit=" steps", disable=not progress)
+    bar = progress_bar(total=(cfg.epochs - start_epoch) * batches, desc=run_dir.name, unit=" steps",
+                       disable=not progress)
     tracker = runs.Tracker(cfg, run_dir) if cfg.track else None
     try:
         for epoch in range(start_epoch, cfg.epochs):
@@ -244,9 +245,9 @@ def _train(cfg: TrainConfig, preset: str, run_dir: Path, resuming: bool, progres
             improved = score < best_score
             spike = loss_spike(epoch, score, best_score)
             if spike:
-                write_message(f"{run_dir.name}: epoch {epoch} loss {score:.3g} is {score / best_score:.1f}x the best so far "
-                           f"({best_score:.3g}): a loss spike" + (" (the selected weights stay the best epoch's)"
-                                                                  if cfg.select_best else ""))
+                keep = " (the selected weights stay the best epoch's)" if cfg.select_best else ""
+                write_message(f"{run_dir.name}: epoch {epoch} loss {score:.3g} is {score / best_score:.1f}x the best "
+                              f"so far ({best_score:.3g}): a loss spike{keep}")
             if improved or not cfg.select_best:
                 best_score = min(best_score, score)
                 best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}

@@ -114,7 +114,8 @@ def test_episode_bookkeeping(game):
     lo, hi = {"pong": (58, 100), "spaceinvaders": (50, 300)}[game]
     assert lo <= b < hi
     assert ep.frames.shape == (12, 3, 50, 50) and ep.frames.dtype == np.uint8
-    assert ep.actions.shape == (10,) and ep.actions.dtype == np.int64 and ep.actions.min() >= 0 and ep.actions.max() <= 5
+    assert ep.actions.shape == (10,) and ep.actions.dtype == np.int64
+    assert ep.actions.min() >= 0 and ep.actions.max() <= 5
     assert ep.ram.shape == (11, 128) and ep.ram.dtype == np.uint8
     assert len(env.screens) == 1 + b + 10            # reset, b burn-in steps, 10 recorded steps
     # f[0]: after burn-in step b-1, f[1]: after step b, f[t+2]: after recorded step t (screens[i] = after step i).

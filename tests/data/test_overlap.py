@@ -33,7 +33,8 @@ def brute(train, other, horizons):
         if h > min(T, other.steps):
             continue
         queries[str(h)] = float(np.mean([any(
-            np.array_equal(obs(other, i, 0), obs(train, e, u)) and np.array_equal(obs(other, i, h), obs(train, e, u + h))
+            np.array_equal(obs(other, i, 0), obs(train, e, u))
+            and np.array_equal(obs(other, i, h), obs(train, e, u + h))
             and np.array_equal(other.actions[i, :h], train.actions[e, u:u + h])
             for e in range(E) for u in range(T - h + 1)) for i in range(other.num_episodes)]))
     return found.mean(), found[:, 0].mean(), ids.mean(), queries

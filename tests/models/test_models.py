@@ -107,7 +107,9 @@ def test_channels_last_encoders_equal_reference_with_batchnorm_statistics(encode
     BatchNorm running statistics equal those of the NCHW reference: to 1e-10 in fp64 (the same maths); in
     fp32 the convolutions sum in another order and three BatchNorm backwards (a mean subtracted from each
     gradient) amplify that to about 3e-3 of the first conv's weight gradient, hence 1e-2 there."""
-    kw = dict(encoder=encoder, in_channels=6, num_slots=3, embed_dim=4) if encoder == "medium" else dict(encoder=encoder)
+    kw = dict(encoder=encoder)
+    if encoder == "medium":
+        kw.update(in_channels=6, num_slots=3, embed_dim=4)
     for dtype, tol in ((torch.float64, 1e-10), (torch.float32, 2e-4)):
         out = []
         for mode in ("eager", "reference"):

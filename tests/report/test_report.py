@@ -123,7 +123,8 @@ def test_fig1_from_pickplace_records(tmp_path):
     for e in recs[0]["epochs"]:
         e["fit_train"], e["fit_eval"] = 0.01, {"model": 0.05, "no_change": 0.1, "ratio": 0.5}
     text = report.build_report(recs, tmp_path / "figs", "figs")
-    assert "![pickplace-soft-l1 one-step fit](figs/fit-pickplace-soft-l1.png)" in text and "fit-pickplace-soft-l2" not in text
+    assert "![pickplace-soft-l1 one-step fit](figs/fit-pickplace-soft-l1.png)" in text
+    assert "fit-pickplace-soft-l2" not in text
     assert (tmp_path / "figs/fit-pickplace-soft-l1.png").stat().st_size > 1000
 
 

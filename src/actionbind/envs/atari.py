@@ -147,7 +147,8 @@ def preprocess_frame(frame: np.ndarray, game: str) -> np.ndarray:
     r0, r1 = get_game(game).crop_rows
     frame = np.asarray(frame)
     if frame.shape != SCREEN_SHAPE or frame.dtype != np.uint8:
-        raise ActionbindError(f"preprocess_frame expects a uint8 {SCREEN_SHAPE} screen, got {frame.dtype} {frame.shape}")
+        raise ActionbindError(f"preprocess_frame expects a uint8 {SCREEN_SHAPE} screen, "
+                              f"got {frame.dtype} {frame.shape}")
     img = Image.fromarray(frame[r0:r1]).resize((FRAME_SIZE, FRAME_SIZE), Image.Resampling.LANCZOS)
     return np.ascontiguousarray(np.asarray(img, dtype=np.uint8).transpose(2, 0, 1))  # [3, 50, 50]
 

@@ -266,8 +266,8 @@ def fig1_points(rows: dict[str, list[dict]]) -> dict[str, dict[int, dict]]:
 def fig1_markdown(points: dict[str, dict[int, dict]]) -> str:
     if not points:
         return ""
-    lines = ["| model | L | seeds | zero-shot RMSE (cm), mean ± 95% CI | Hits@1 (%), mean ± 95% CI | paper RMSE / Hits@1 |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| model | L | seeds | zero-shot RMSE (cm), mean ± 95% CI | Hits@1 (%), mean ± 95% CI "
+             "| paper RMSE / Hits@1 |", "|---|---|---|---|---|---|"]
     for model, by_l in points.items():
         for L in sorted(by_l):
             p = by_l[L]
@@ -275,7 +275,8 @@ def fig1_markdown(points: dict[str, dict[int, dict]]) -> str:
             key = f"pickplace-{model.split()[0]}-l{L}"
             ref = presets.PAPER_FIG1.get(key)
             lines.append(f"| {model} | {L} | {len(p['rmse'])} | {plus_minus(r, '.2f')} | "
-                         + ("-" if math.isnan(h[0]) else f"{h[0]:.1f}" + ("" if math.isnan(h[1]) else f" ± {h[1]:.2f}"))
+                         + ("-" if math.isnan(h[0])
+                            else f"{h[0]:.1f}" + ("" if math.isnan(h[1]) else f" ± {h[1]:.2f}"))
                          + " | "
                          + (f"{ref[0]:.2f} / {ref[1]:.1f}" if ref else "-") + " |")
     return "\n".join(lines)

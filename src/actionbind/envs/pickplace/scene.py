@@ -6,7 +6,7 @@ the gripper links of protocol §P2 are appended under ``tool0``, so the arm and 
 | link | geometry (tool0 frame: x = closing axis, z = out of the flange) | joint |
 |---|---|---|
 | ``palm`` | box 8.5 x 2.5 x 0.5 cm at z = 0.25 cm | fixed to tool0 |
-| ``finger_left`` / ``finger_right`` | boxes 0.5 x 2.5 x 6 cm at x = -/+4 cm, z = 3.5 cm | prismatic along +/-x, 0 open, 0.036 closed |
+| ``finger_left``, ``finger_right`` | 0.5 x 2.5 x 6 cm at x = -/+4, z = 3.5 cm | prismatic, +/-x, 0 open, 0.036 shut |
 | ``tcp`` | the fingertip midpoint, z = 6.5 cm | fixed |
 
 Nothing is downloaded at run time; missing packages raise :class:`ActionbindError` naming the extra.
