@@ -64,6 +64,15 @@ def test_table1_cells_and_paper_row(tmp_path):
     assert "0.05 ± 0.00 (1σ)" in ours          # slot correlation 0.05 vs 0.08 ± 0.08
 
 
+def test_table1_writes_the_paper_row_once_after_a_preset_and_its_tagged_rows():
+    rows = {"pong-cswm": [fake_record("pong-cswm", 0, 55.0)],
+            "pong-cswm+per-slot": [fake_record("pong-cswm+per-slot", 0, 45.0, preset="pong-cswm")],
+            "pong-hard": [fake_record("pong-hard", 0, 78.0)]}
+    names = [line.split(" | ")[0][2:] for line in tables.table1_markdown(rows).splitlines()[2:]]
+    assert names == ["pong-cswm (ours)", "pong-cswm+per-slot (ours)", "pong-cswm (paper)", "pong-hard (ours)",
+                     "pong-hard (paper)"]
+
+
 def test_report_writes_tables_figures_and_readme(tmp_path):
     store = tmp_path / "res"
     for s in range(2):

@@ -138,10 +138,11 @@ def hours(recs: list[dict]) -> tuple[float, float]:
 
 
 def table1_markdown(rows: dict[str, list[dict]]) -> str:
-    """Table 1: our mean ± std (n) beside the paper's, per cell with its agreement mark."""
+    """Table 1: our mean ± std (n) beside the paper's, per cell with its agreement mark; the paper's row once,
+    after our rows of its preset (the default and its tagged variants)."""
     head = ["row", "seeds", "1-step H@1", "1-step MRR", "5-step H@1", "5-step MRR", "10-step H@1", "10-step MRR",
             "slot corr."]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    ours: dict[str, list[str]] = {}                   # preset -> our lines of its rows, in the rows' order
     for row, recs in rows.items():
         vals = [v for v in (table1_values(r["eval"]) for r in recs) if v is not None]
         if not vals:
@@ -156,12 +157,15 @@ def table1_markdown(rows: dict[str, list[dict]]) -> str:
             if paper:
                 cell += f" ({agreement(m, *paper[c], RESOLUTION.get(metric, 0.05))})"
             cells.append(cell)
-        lines.append(f"| {row} (ours) | {len(vals)} | " + " | ".join(cells) + " |")
-        if paper:
-            env = base.split("-")[0]
+        ours.setdefault(base, []).append(f"| {row} (ours) | {len(vals)} | " + " | ".join(cells) + " |")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for base, own in ours.items():
+        lines += own
+        if paper := presets.PAPER_TABLE1.get(base):
             pc = [f"{_fmt(m, col == 'corr')} ± {_fmt(s, col == 'corr')}"
                   for (col, _), (m, s) in zip(presets.TABLE1_COLUMNS, paper)]
-            lines.append(f"| {base} (paper) | {presets.TABLE1_SEEDS.get(env, '?')} | " + " | ".join(pc) + " |")
+            seeds = presets.TABLE1_SEEDS.get(base.split("-")[0], "?")
+            lines.append(f"| {base} (paper) | {seeds} | " + " | ".join(pc) + " |")
     return "\n".join(lines)
 
 
