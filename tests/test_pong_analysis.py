@@ -9,8 +9,18 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+import torch
 
 SCRIPT = Path(__file__).resolve().parents[1] / "docs" / "analysis" / "pong_one_step.py"
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """The probes' small MLPs run faster on one thread than on two that contend with each other."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 def _load():
@@ -84,3 +94,38 @@ def test_frames_check_matches_the_frame_to_its_step_and_not_the_next():
                 frames[e, t + 1, :, row:row + 4, 44] = np.array([92, 186, 92], np.uint8)[:, None]
         corr = mod.frames_show_the_paddle(frames, ram)
         assert (corr > 0.99) if expect_high else (corr < 0.5)
+
+
+class _MapsRun:
+    """A stand-in Run whose 'slot maps' are the paddle's column of the previous frame, the current one, or both."""
+
+    def __init__(self, frames: str):
+        self.model = self
+        self.encoder = self
+        self.frames = frames
+
+    def extract(self, obs):
+        prev, cur = obs[:, 1, :, 44].float(), obs[:, 4, :, 44].float()    # green channel of each frame
+        return {"both": torch.stack([prev, cur], 1), "current": cur[:, None]}[self.frames]
+
+
+def _paddle_frames(ram: np.ndarray) -> np.ndarray:
+    frames = np.zeros((len(ram), 12, 3, 50, 50), np.uint8)
+    for e in range(len(ram)):
+        for t in range(11):
+            row = int(ram[e, t, 51]) // 4
+            frames[e, t + 1, :, row:row + 4, 44] = np.array([92, 186, 92], np.uint8)[:, None]
+    return frames
+
+
+def test_slot_maps_probe_finds_the_velocity_only_where_both_frames_reach_the_maps(tmp_path):
+    mod = _load()
+    ram, actions = _episodes(momentum=1.0, n=80)
+    frames = _paddle_frames(ram)
+    train = tmp_path / "train.h5"
+    with h5py.File(train, "w") as f:
+        f["ram"], f["actions"], f["frames"] = ram[:60], actions[:60], frames[:60]
+    both = mod.slot_maps_probe(_MapsRun("both"), frames[60:], ram[60:], str(train), steps=150)
+    current = mod.slot_maps_probe(_MapsRun("current"), frames[60:], ram[60:], str(train), steps=150)
+    assert both["position"] > 0.8 and current["position"] > 0.8
+    assert both["velocity"] > 0.5 > current["velocity"]

@@ -59,6 +59,29 @@ def mlp_probe_r2(z: np.ndarray, y: np.ndarray, fit: np.ndarray, steps: int = 300
     return r2(pred.numpy(), y[~fit])
 
 
+def slot_maps_probe(run, frames: np.ndarray, ram: np.ndarray, train_path: str, episodes: int = 3000,
+                    steps: int = 4000) -> dict:
+    """Held-out MLP R² of the agent paddle's velocity and position from the model's frozen slot maps [K, h, w]
+    (what the object MLP embeds), fitted on steps 1..9 of the first ``episodes`` training episodes and read on
+    the test steps 1..9: whether the CNN or the embedding drops what the embedding lacks."""
+    def maps(fr: np.ndarray) -> np.ndarray:
+        out = []
+        with torch.no_grad():
+            for t in range(1, 10):
+                obs = torch.as_tensor(np.concatenate([fr[:, t], fr[:, t + 1]], 1))
+                out.append(torch.cat([run.model.encoder.extract(obs[i:i + 500]).flatten(1)
+                                      for i in range(0, len(obs), 500)]).numpy())
+        return np.stack(out, 1).reshape(-1, out[0].shape[1])           # [E * 9, K * h * w], episode-major
+    with h5py.File(train_path) as f:
+        fr_fit, ram_fit, act_fit = f["frames"][:episodes], f["ram"][:episodes], f["actions"][:episodes]
+    fit_rows, test_rows = moves(ram_fit, act_fit), moves(ram, np.zeros(ram.shape[:1] + (10,), np.int64))
+    x = np.concatenate([maps(fr_fit), maps(frames)])
+    fit = np.arange(len(x)) < len(fit_rows["cur"])
+    both = {k: np.concatenate([fit_rows[k], test_rows[k]]) for k in ("prev", "cur")}
+    return {"velocity": mlp_probe_r2(x, both["cur"] - both["prev"], fit, steps=steps),
+            "position": mlp_probe_r2(x, both["cur"], fit, steps=steps)}
+
+
 def moves(ram: np.ndarray, actions: np.ndarray, first: int = 1, last: int = 9) -> dict:
     """Steps first..last of each episode flattened, episode-major: the agent paddle's previous (from step 1 on),
     current and next RAM position and the action."""
@@ -177,6 +200,9 @@ def main(path: str = "data/pong-test.h5", row: str = "pong-cswm", train_path: st
     print(f"the agent paddle's row in frame t + 1 against RAM byte 51 of step t: correlation "
           f"{frames_show_the_paddle(frames, ram):.4f}")
     move_split(run, frames, actions, ram, train_path, probe)
+    maps = slot_maps_probe(run, frames, ram, train_path)
+    print(f"agent paddle from the frozen slot maps (MLP fitted on 3000 training episodes), R² on test: velocity "
+          f"{maps['velocity']:.3f}, position {maps['position']:.3f}")
     ceilings(ram, actions, train_path)
 
 
