@@ -129,3 +129,18 @@ def test_slot_maps_probe_finds_the_velocity_only_where_both_frames_reach_the_map
     current = mod.slot_maps_probe(_MapsRun("current"), frames[60:], ram[60:], str(train), steps=150)
     assert both["position"] > 0.8 and current["position"] > 0.8
     assert both["velocity"] > 0.5 > current["velocity"]
+
+
+@pytest.mark.slow
+def test_frozen_maps_script_trains_on_the_shipped_cnn_and_reports(tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location("pong_frozen_maps", SCRIPT.parent / "pong_frozen_maps.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    ram, actions = _episodes(momentum=1.0, n=120)
+    frames = _paddle_frames(ram)
+    for name, rows in (("train.h5", slice(0, 110)), ("test.h5", slice(110, 120))):
+        with h5py.File(tmp_path / name, "w") as f:
+            f["ram"], f["actions"], f["frames"] = ram[rows], actions[rows], frames[rows]
+    mod.main("bf16", "1", str(tmp_path / "train.h5"), str(tmp_path / "test.h5"))
+    out = capsys.readouterr().out
+    assert "maps (110, 11, 3, 100)" in out and "epoch 0 loss" in out and "bf16 1 epochs: one-step H@1" in out
