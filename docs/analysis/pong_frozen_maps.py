@@ -46,12 +46,7 @@ def slot_maps(cnn, path: str):
     """The frozen CNN's maps of obs_0..obs_10 of every episode [E, 11, K, h*w], the actions and the RAM."""
     with h5py.File(path) as f:
         fr, act, ram = f["frames"][()], f["actions"][()], f["ram"][()]
-    out = []
-    with torch.no_grad():
-        for t in range(11):
-            obs = torch.as_tensor(np.concatenate([fr[:, t], fr[:, t + 1]], 1))
-            out.append(torch.cat([cnn.extract(obs[i:i + 1000]).flatten(2) for i in range(0, len(obs), 1000)]))
-    return torch.stack(out, 1), torch.as_tensor(act), ram
+    return m.slot_maps(cnn, fr, chunk=1000), torch.as_tensor(act), ram
 
 
 def main(precision: str, epochs: str, train: str = "data/pong-train.h5", test: str = "data/pong-test.h5") -> None:

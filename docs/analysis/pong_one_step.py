@@ -59,35 +59,41 @@ def mlp_probe_r2(z: np.ndarray, y: np.ndarray, fit: np.ndarray, steps: int = 300
     return r2(pred.numpy(), y[~fit])
 
 
+def slot_maps(encoder, frames: np.ndarray, first: int = 0, last: int = 10, chunk: int = 500) -> torch.Tensor:
+    """The encoder's slot maps of obs_first..obs_last (two stacked frames each) of every episode, without
+    gradients: [E, T, K, h * w]."""
+    out = []
+    with torch.no_grad():
+        for t in range(first, last + 1):
+            obs = torch.as_tensor(np.concatenate([frames[:, t], frames[:, t + 1]], 1))
+            out.append(torch.cat([encoder.extract(obs[i:i + chunk]).flatten(2) for i in range(0, len(obs), chunk)]))
+    return torch.stack(out, 1)
+
+
 def slot_maps_probe(run, frames: np.ndarray, ram: np.ndarray, train_path: str, episodes: int = 3000,
                     steps: int = 4000) -> dict:
     """Held-out MLP R² of the agent paddle's velocity and position from the model's frozen slot maps [K, h, w]
     (what the object MLP embeds), fitted on steps 1..9 of the first ``episodes`` training episodes and read on
     the test steps 1..9: whether the CNN or the embedding drops what the embedding lacks."""
-    def maps(fr: np.ndarray) -> np.ndarray:
-        out = []
-        with torch.no_grad():
-            for t in range(1, 10):
-                obs = torch.as_tensor(np.concatenate([fr[:, t], fr[:, t + 1]], 1))
-                out.append(torch.cat([run.model.encoder.extract(obs[i:i + 500]).flatten(1)
-                                      for i in range(0, len(obs), 500)]).numpy())
-        return np.stack(out, 1).reshape(-1, out[0].shape[1])           # [E * 9, K * h * w], episode-major
     with h5py.File(train_path) as f:
         fr_fit, ram_fit, act_fit = f["frames"][:episodes], f["ram"][:episodes], f["actions"][:episodes]
-    fit_rows, test_rows = moves(ram_fit, act_fit), moves(ram, np.zeros(ram.shape[:1] + (10,), np.int64))
-    x = np.concatenate([maps(fr_fit), maps(frames)])
+    fit_rows, test_rows = moves(ram_fit, act_fit), moves(ram)
+    enc = run.model.encoder
+    x = np.concatenate([slot_maps(enc, fr, 1, 9).flatten(2).flatten(0, 1).numpy() for fr in (fr_fit, frames)])
     fit = np.arange(len(x)) < len(fit_rows["cur"])
     both = {k: np.concatenate([fit_rows[k], test_rows[k]]) for k in ("prev", "cur")}
     return {"velocity": mlp_probe_r2(x, both["cur"] - both["prev"], fit, steps=steps),
             "position": mlp_probe_r2(x, both["cur"], fit, steps=steps)}
 
 
-def moves(ram: np.ndarray, actions: np.ndarray, first: int = 1, last: int = 9) -> dict:
+def moves(ram: np.ndarray, actions: np.ndarray | None = None, first: int = 1, last: int = 9) -> dict:
     """Steps first..last of each episode flattened, episode-major: the agent paddle's previous (from step 1 on),
-    current and next RAM position and the action."""
+    current and next RAM position and, given ``actions``, the action."""
     y, t = ram[:, :, 51].astype(float), np.arange(first, last + 1)
-    return {"prev": y[:, np.maximum(t - 1, 0)].ravel(), "cur": y[:, t].ravel(), "next": y[:, t + 1].ravel(),
-            "act": actions[:, t].ravel().astype(float)}
+    rows = {"prev": y[:, np.maximum(t - 1, 0)].ravel(), "cur": y[:, t].ravel(), "next": y[:, t + 1].ravel()}
+    if actions is not None:
+        rows["act"] = actions[:, t].ravel().astype(float)
+    return rows
 
 
 def move_split(run, frames, actions, ram, train_path: str, probe) -> None:
