@@ -140,7 +140,9 @@ CASES = [
     (["sweep", "shapes-hard", "--backend", "ray", "--connect-timeout", "0"], 1, "--connect-timeout must be > 0"),
     (["sweep", "shapes-hard"], 1, "missing datasets"),
     (["sweep", "shapes-hard", "--epochs", "0", "--train-data", "data/train.h5"], 1, "--epochs must be a positive"),
-    (["sweep", "shapes-hard", "--no-such-flag", "1"], 1, "do not parse"),
+    (["sweep", "shapes-hard", "--no-such-flag", "1"], 2, "Unrecognized options: --no-such-flag"),
+    (["sweep", "shapes-hard", "--lrr", "0.1"], 2, "did you mean --lr?"),
+    (["sweep", "shapes-hard", "--lr", "abc"], 2, "Error parsing --lr: could not convert string to float: 'abc'"),
     # overlap
     (["overlap", "data/train.h5"], 2, "usage: actionbind overlap TRAIN.h5 DATA.h5"),
     (["overlap", "data/train.h5", "missing.h5"], 1, "dataset not found: missing.h5"),
@@ -233,3 +235,17 @@ def test_record_store_is_untouched_by_a_bad_sweep(base, tmp_path, monkeypatch, c
     before = snapshot(work)
     assert main(["sweep", "shapes-hard", "--seeds", "0-1", "--jobs", "0"]) == 1
     assert snapshot(work) == before
+
+
+@pytest.mark.parametrize("framed", [True, False])
+def test_tyro_error_box_becomes_one_line_in_both_drawings(framed):
+    from actionbind.errors import _box_line
+
+    rule = "─" * 20 if framed else "-" * 20
+    body = ["Unrecognized options: --lrr, 0.1", rule, "Perhaps you meant:", "    --lr FLOAT", "        Adam.", rule,
+            "For full helptext, run p --help"]
+    if framed:
+        box = "\n".join(["╭─ Unrecognized options ─╮", *(f"│ {line} │" for line in body), "╰──────────╯"])
+    else:
+        box = "\n".join([" Unrecognized options ", f" {rule} ", *(f"  {line}  " for line in body)])
+    assert _box_line(box, "p") == "Unrecognized options: --lrr, 0.1; did you mean --lr? (see `p --help`)"

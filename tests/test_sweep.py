@@ -9,7 +9,7 @@ from safetensors.torch import load_file
 
 from actionbind import results, sweep, zoo
 from actionbind.config import train_config_from_dict
-from actionbind.errors import ActionbindError
+from actionbind.errors import ActionbindError, UsageError
 from actionbind.train import train
 from test_cli import run
 
@@ -59,7 +59,7 @@ def test_plan_rejects_flags_the_sweep_sets(tmp_path, flag):
 
 
 def test_plan_rejects_bad_overrides(tmp_path):
-    with pytest.raises(ActionbindError, match="do not parse"):
+    with pytest.raises(UsageError, match="Unrecognized options: --no-such-field.*actionbind train shapes-hard --help"):
         sweep.plan(["shapes-hard"], sweep.SweepConfig(), ["--no-such-field", "1"], tmp_path)
 
 

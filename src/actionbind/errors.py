@@ -52,14 +52,17 @@ def flags_or_usage_error(parse, prog: str):
 
 
 def _box_line(box: str, prog: str) -> str:
-    """tyro's error box (paragraphs split by rules) as one line."""
-    sections, current = [], []
+    """tyro's error box (paragraphs split by rules) as one line. Where the terminal takes no box-drawing
+    characters (pytest's capture, some locales), tyro draws the box in ASCII: its title is then the first
+    paragraph, above a rule of hyphens."""
+    sections, current, framed = [], [], False
     for raw in box.splitlines():
         line = raw.strip()
         if line.startswith(("╭", "┏", "╰", "┗")):          # the box's top (its title) and bottom
+            framed = True
             continue
         text = line.strip(_BOX).strip()
-        if not text or set(text) <= set("─━"):              # a rule between paragraphs
+        if not text or set(text) <= set("─━-"):             # a rule between paragraphs
             if current:
                 sections.append(current)
             current = []
@@ -67,6 +70,8 @@ def _box_line(box: str, prog: str) -> str:
         current.append(text)
     if current:
         sections.append(current)
+    if not framed and len(sections) > 1:
+        sections = sections[1:]                             # the ASCII box's title
     sections = [s for s in sections if not s[0].startswith("For full helptext")]
     first = " ".join(sections[0]) if sections else (box.strip().splitlines() or ["bad arguments"])[-1]
     hint = ""

@@ -38,7 +38,7 @@ from typing import Any, Literal
 from actionbind import checkpoint, interrupt, presets, progress, results
 from actionbind.atomic import append_jsonl, atomic_write_text, read_jsonl
 from actionbind.config import TrainConfig, to_dict
-from actionbind.errors import ActionbindError, UsageError
+from actionbind.errors import ActionbindError, UsageError, flags_or_usage_error
 from actionbind.lock import Lock
 
 MANIFEST_FORMAT = "actionbind-sweep"
@@ -103,12 +103,9 @@ def _resolve(preset: str, overrides: list[str]) -> TrainConfig:
     default = presets.get(presets.TRAIN, preset, "train")
     if not overrides:
         return default
-    try:
-        return tyro.cli(TrainConfig, default=default, args=overrides, prog=f"actionbind sweep {preset}",
-                        console_outputs=False, config=(tyro.conf.AvoidSubcommands,))
-    except SystemExit:
-        raise ActionbindError(f"train overrides {' '.join(overrides)!r} do not parse for preset {preset} "
-                              f"(see `actionbind train {preset} --help`)") from None
+    prog = f"actionbind train {preset}"     # the overrides are train's flags; its --help lists them
+    return flags_or_usage_error(lambda: tyro.cli(TrainConfig, default=default, args=overrides, prog=prog,
+                                                 config=(tyro.conf.AvoidSubcommands,)), prog)
 
 
 def plan(preset_names: list[str], cfg: SweepConfig, overrides: list[str], sweep_dir: Path) -> list[dict[str, Any]]:
