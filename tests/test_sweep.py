@@ -189,7 +189,7 @@ def test_ray_backend_names_an_unreachable_cluster(work, monkeypatch):
         raise ray.exceptions.AuthenticationError("Token authentication is enabled but no token was found.\nmore")
 
     monkeypatch.setattr(ray, "init", refuse)
-    monkeypatch.setattr(sweep, "reach_ray", lambda address, timeout: None)   # a cluster answers, then refuses
+    monkeypatch.setattr(sweep.ray_backend, "reach_ray", lambda address, timeout: None)   # a cluster answers, then refuses
     cfg = sweep.SweepConfig(seeds="0", backend="ray", address="10.0.0.9:6379", results="res", out="sw")
     with pytest.raises(ActionbindError, match=r"^cannot join the Ray cluster at 10.0.0.9:6379: Token auth.*found\.$"):
         sweep.run_sweep(["shapes-cswm"], cfg, TINY + data_args())
