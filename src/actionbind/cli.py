@@ -31,16 +31,8 @@ import warnings
 from pathlib import Path
 from typing import Literal
 
-from actionbind.errors import ActionbindError, ActionbindWarning, UsageError, flags_or_usage_error, suggest
-
-
-def _tyro(cls, default, args, prog, description=""):
-    import tyro
-
-    # AvoidSubcommands: the preset picks the model kind, and its fields are plain --model.<field> flags
-    return flags_or_usage_error(lambda: tyro.cli(cls, default=default, args=args, prog=prog,
-                                                 description=description, config=(tyro.conf.AvoidSubcommands,)),
-                                prog)
+from actionbind.errors import (ActionbindError, ActionbindWarning, UsageError, flags_or_usage_error, parse_flags,
+                               suggest)
 
 
 def preset_lines(table: dict) -> str:
@@ -77,7 +69,7 @@ def cmd_collect(args: list[str]) -> int:
 
     name, rest = _split_preset("collect", args, presets.COLLECT)
     default = presets.get(presets.COLLECT, name, "collect")
-    cfg = _tyro(type(default), default, rest, f"actionbind collect {name}", presets.COLLECT[name][0])
+    cfg = parse_flags(type(default), default, rest, f"actionbind collect {name}", presets.COLLECT[name][0])
     print(json.dumps(collect_dataset(cfg), indent=2, default=str))
     return 0
 
@@ -100,7 +92,7 @@ def cmd_train(args: list[str]) -> int:
     else:
         name, rest = _split_preset("train", args, presets.TRAIN)
         default = presets.get(presets.TRAIN, name, "train")
-        cfg = _tyro(TrainConfig, default, rest, f"actionbind train {name}", presets.TRAIN[name][0])
+        cfg = parse_flags(TrainConfig, default, rest, f"actionbind train {name}", presets.TRAIN[name][0])
         tune_cpu_allocator_for(cfg.device)
         run_dir = train(cfg, preset=name)
     print(f"run folder: {run_dir}")
@@ -130,7 +122,7 @@ def cmd_eval(args: list[str]) -> int:
     if not args or args[0].startswith("-"):
         if any(a in ("-h", "--help") for a in args):
             cls = eval_config_class(DEFAULT_KIND)
-            _tyro(cls, cls(), args, "actionbind eval RUN")
+            parse_flags(cls, cls(), args, "actionbind eval RUN")
         raise UsageError("usage: actionbind eval RUN_DIR | MODEL.safetensors | --pretrained ROW [--data EVAL.h5 ...] "
                          "(--help after the run lists the options of its kind of run)")
     run, args = args[0], args[1:]
@@ -139,7 +131,7 @@ def cmd_eval(args: list[str]) -> int:
     cls = eval_config_class(kind)
     from actionbind.runs.load import is_entry
 
-    cfg = _tyro(cls, cls(run=run, save=not is_entry(run)), args, f"actionbind eval RUN ({kind} run)")
+    cfg = parse_flags(cls, cls(run=run, save=not is_entry(run)), args, f"actionbind eval RUN ({kind} run)")
     if cfg.save and is_entry(run):
         raise UsageError(f"{run} is a model file, not a run folder: evaluate it with --no-save (and --json FILE)")
     tune_cpu_allocator_for(cfg.device)
@@ -160,7 +152,7 @@ def cmd_bench(args: list[str]) -> int:
     from actionbind.bench import BenchConfig, run_bench
     from actionbind.precision import tune_cpu_allocator_for
 
-    cfg = _tyro(BenchConfig, BenchConfig(), args, "actionbind bench")
+    cfg = parse_flags(BenchConfig, BenchConfig(), args, "actionbind bench")
     tune_cpu_allocator_for(None)  # the benchmark records the allocator beside its timings, on any device
     run_bench(cfg)
     return 0
@@ -199,7 +191,7 @@ def cmd_overlap(args: list[str]) -> int:
     paths = []
     while args and not args[0].startswith("-"):
         paths.append(args.pop(0))
-    cfg = _tyro(OverlapConfig, OverlapConfig(), args, "actionbind overlap TRAIN DATA...",
+    cfg = parse_flags(OverlapConfig, OverlapConfig(), args, "actionbind overlap TRAIN DATA...",
                 "Fractions of each DATA split's observations, state ids and ranking queries found in TRAIN.")
     if len(paths) < 2:
         raise UsageError("usage: actionbind overlap TRAIN.h5 DATA.h5 [DATA.h5 ...]")
@@ -234,7 +226,7 @@ def cmd_ceiling(args: list[str]) -> int:
     paths = []
     while args and not args[0].startswith("-"):
         paths.append(args.pop(0))
-    cfg = _tyro(CeilingConfig, CeilingConfig(), args, "actionbind ceiling DATA... --keep I...",
+    cfg = parse_flags(CeilingConfig, CeilingConfig(), args, "actionbind ceiling DATA... --keep I...",
                 "Expected Hits@k and MRR, at each horizon, of an embedding that resolves only the state-id "
                 "entries --keep (ties broken at random), from the state ids of DATA alone.")
     if not paths or not cfg.keep:
@@ -278,7 +270,7 @@ def cmd_report(args: list[str]) -> int:
     sources = []
     while args and not args[0].startswith("-"):
         sources.append(args.pop(0))
-    cfg = _tyro(ReportConfig, ReportConfig(), args, "actionbind report [RESULTS...]",
+    cfg = parse_flags(ReportConfig, ReportConfig(), args, "actionbind report [RESULTS...]",
                 "Table 1, Fig. 1 and figures from result records (default source: results/).")
     print(f"report: {write_report(sources or ['results'], cfg.out, cfg.readme)}")
     return 0
@@ -288,7 +280,7 @@ def cmd_demo(args: list[str]) -> int:
     from actionbind.demo import DemoConfig, run_demo
     from actionbind.precision import tune_cpu_allocator_for
 
-    cfg = _tyro(DemoConfig, DemoConfig(), args, "actionbind demo")
+    cfg = parse_flags(DemoConfig, DemoConfig(), args, "actionbind demo")
     tune_cpu_allocator_for("auto")  # the device of the demo's presets and evaluations
     run_demo(cfg)
     return 0

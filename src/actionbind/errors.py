@@ -51,6 +51,16 @@ def flags_or_usage_error(parse, prog: str):
             sys.stderr.write(buffer.getvalue())
 
 
+def parse_flags(cls: type, default, args: list[str], prog: str, description: str = ""):
+    """``cls`` from the command-line flags ``args`` over ``default`` (``tyro.cli``), parse errors as one
+    :class:`UsageError` line (:func:`flags_or_usage_error`). Nested configs are plain ``--model.<field>`` flags, never
+    subcommands: the preset already chose the model kind."""
+    import tyro
+
+    return flags_or_usage_error(lambda: tyro.cli(cls, default=default, args=args, prog=prog, description=description,
+                                                 config=(tyro.conf.AvoidSubcommands,)), prog)
+
+
 def _box_line(box: str, prog: str) -> str:
     """tyro's error box (paragraphs split by rules) as one line. Where the terminal takes no box-drawing
     characters (pytest's capture, some locales), tyro draws the box in ASCII: its title is then the first

@@ -14,7 +14,7 @@ from typing import Any, Literal
 from actionbind import checkpoint, presets, results
 from actionbind.atomic import atomic_write_text, read_jsonl
 from actionbind.config import TrainConfig, to_dict
-from actionbind.errors import ActionbindError, flags_or_usage_error
+from actionbind.errors import ActionbindError, parse_flags
 
 MANIFEST_FORMAT = "actionbind-sweep"
 RESERVED = ("--seed", "--out-dir", "--run-name", "--threads")
@@ -73,14 +73,11 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def _resolve(preset: str, overrides: list[str]) -> TrainConfig:
-    import tyro
-
     default = presets.get(presets.TRAIN, preset, "train")
     if not overrides:
         return default
-    prog = f"actionbind train {preset}"     # the overrides are train's flags; its --help lists them
-    return flags_or_usage_error(lambda: tyro.cli(TrainConfig, default=default, args=overrides, prog=prog,
-                                                 config=(tyro.conf.AvoidSubcommands,)), prog)
+    # the overrides are train's flags, so a parse error points at train's --help
+    return parse_flags(TrainConfig, default, overrides, f"actionbind train {preset}")
 
 
 def plan(preset_names: list[str], cfg: SweepConfig, overrides: list[str], sweep_dir: Path) -> list[dict[str, Any]]:
