@@ -23,7 +23,7 @@ import pytest
 
 from actionbind import cli, presets, runs, zoo
 from actionbind.cli import main
-from actionbind.data import hdf5
+from actionbind.data import partial_file
 from actionbind.data.checks import warn_held_out_split, warn_training_split
 from actionbind.data.collect import collect_gridworld
 from actionbind.errors import ActionbindError, ActionbindWarning
@@ -95,13 +95,13 @@ def test_a_full_disk_in_collect_is_one_line_and_no_partial(tmp_path, monkeypatch
         def __getattr__(self, name):
             return getattr(self.raw, name)
 
-    init = hdf5._WriteSink.__init__
+    init = partial_file._WriteSink.__init__
 
     def full_disk_init(self, path):
         init(self, path)
         self._raw = FullDisk(self._raw)
 
-    monkeypatch.setattr(hdf5._WriteSink, "__init__", full_disk_init)
+    monkeypatch.setattr(partial_file._WriteSink, "__init__", full_disk_init)
     monkeypatch.chdir(tmp_path)
     assert main(["collect", "shapes-eval", "--episodes", "30", "--out", "out/x.h5"]) == 1
     assert one_line(capsys.readouterr().err) == (

@@ -44,7 +44,8 @@ import h5py
 import numpy as np
 
 from actionbind import __version__
-from actionbind.data.hdf5 import PartialFile, decode_attr, open_dataset
+from actionbind.data.hdf5 import decode_attr, open_dataset
+from actionbind.data.partial_file import PartialFile
 from actionbind.envs.pickplace import config as C
 from actionbind.envs.pickplace.observe import factored_state
 from actionbind.errors import ActionbindError
