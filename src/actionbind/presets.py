@@ -104,7 +104,7 @@ TRAIN: dict[str, tuple[str, TrainConfig]] = {
                     replace(_shapes, model=_model("soft", "small"))),
     "shapes-hard": ("Table 1, Shapes, Hard attention", replace(_shapes, model=_model("hard", "small"))),
     "cubes-cswm": ("Table 1, Cubes, C-SWM", replace(_cubes, model=_model("copy", "large"))),
-    "cubes-soft": ("Table 1, Cubes, Soft attention (lr/epochs undocumented; 5e-4 / 100 assumed)",
+    "cubes-soft": ("Table 1, Cubes, Soft attention (lr/epochs undocumented: the code defaults, docs/protocol.md §C9)",
                    replace(_cubes, model=_model("soft", "large"))),
     "cubes-hard": ("Table 1, Cubes, Hard attention (lr 1e-4, 200 epochs)",
                    replace(_cubes, model=_model("hard", "large"), lr=1e-4, epochs=200)),
