@@ -54,3 +54,14 @@ def test_zero_shot_tasks_match_the_envs():
     assert presets.ZERO_SHOT_TASKS == ZERO_SHOT_TASKS
     ev = presets.get(presets.TRAIN, "pickplace-soft-l1", "train").eval_data
     assert ev == tuple(f"data/pickplace-demos-{t}.h5" for t in ZERO_SHOT_TASKS)
+
+
+@pytest.mark.parametrize("table", [presets.COLLECT, presets.TRAIN], ids=["collect", "train"])
+def test_preset_listing_keeps_descriptions_in_one_column(table):
+    """`actionbind presets` and the verbs' preset lists: every description starts in the same column, the
+    longest name (pickplace-demos-three-towers) included, with at least two spaces after each name."""
+    from actionbind.cli import preset_lines
+    lines = preset_lines(table).splitlines()
+    assert len(lines) == len(table)
+    starts = {line.index(desc) for line, (desc, _) in zip(lines, table.values())}
+    assert starts == {2 + max(map(len, table)) + 2}

@@ -36,8 +36,9 @@ from actionbind.errors import (ActionbindError, ActionbindWarning, UsageError, f
 
 
 def preset_lines(table: dict) -> str:
-    """One line per preset: its name and what it reproduces."""
-    return "\n".join(f"  {name:24s} {desc}" for name, (desc, _) in table.items())
+    """One line per preset: its name and what it reproduces, the descriptions in one column."""
+    width = max(map(len, table), default=0)
+    return "\n".join(f"  {name:{width}s}  {desc}" for name, (desc, _) in table.items())
 
 
 class ShownHelp(Exception):
