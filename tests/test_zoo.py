@@ -121,3 +121,10 @@ def test_the_readme_zoo_example_runs_as_written(shipped, tmp_path, monkeypatch):
     scope: dict = {}
     exec(compile(code, "README.md", "exec"), scope)
     assert scope["run"].config.model.binding == "hard"
+
+
+def test_a_missing_zoo_folder_says_where_to_point_it(tmp_path, monkeypatch):
+    """An installed wheel has no zoo beside it: the error names the folder it looked in and ACTIONBIND_ZOO."""
+    monkeypatch.setenv("ACTIONBIND_ZOO", str(tmp_path / "nowhere"))
+    with pytest.raises(ActionbindError, match=r"^no zoo folder at .*nowhere: set ACTIONBIND_ZOO to the zoo/ folder"):
+        zoo.load_pretrained("shapes-hard")

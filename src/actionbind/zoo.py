@@ -107,6 +107,9 @@ def find(row: str, seed: int | None = None, zoo: str | os.PathLike | None = None
     root = Path(zoo) if zoo is not None else zoo_dir()
     have = rows(root)
     if row not in have:
+        if not root.is_dir():     # an installed wheel: the zoo lives in the repository, not in the package
+            raise ActionbindError(f"no zoo folder at {root}: set ACTIONBIND_ZOO to the zoo/ folder of an "
+                                  "actionbind checkout (or install from one with `pip install -e .`)")
         raise ActionbindError(f"no trained model of row {row!r} in {root}{suggest(row, have)} (the zoo has: "
                               f"{', '.join(have) or 'nothing'})")
     if seed is None:
