@@ -66,6 +66,23 @@ class Binding(ABC):
         return norm * (pred - z_next).pow(2).sum(-1).mean(-1)                    # [B]
 
 
+class BoundModel:
+    """What a world model answers through its binding, the same for every model kind: the attention over its
+    slots and the per-slot action rows. The model sets ``cfg``, ``binding`` (a :class:`Binding`) and
+    ``attention`` (what :meth:`Binding.attention` built, or None)."""
+
+    def attention_weights(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """alpha [B, K] (fp32, rows sum to one) of actions [B, A] over slots z [B, K, D]; attention bindings only."""
+        if self.attention is None:
+            raise ValueError(f"binding {self.cfg.binding!r} has no attention")
+        return self.attention.weights(z, action)
+
+    def route(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Per-slot action rows [B, K, A'] for slots z [B, K, D] and actions [B, A], as the original code builds
+        them (inference semantics: hard attention's argmax slot)."""
+        return self.binding.route(self, z, action)
+
+
 class Copy(Binding):
     """Every slot receives the same action vector (C-SWM's and FWM's baseline)."""
 

@@ -33,6 +33,7 @@ from torch import nn
 from actionbind.models import dispatch
 from actionbind.config import FWMConfig
 from actionbind.kinds import get_binding
+from actionbind.models.bindings import BoundModel
 from actionbind.models.layers import Stack, init_conv_xavier, mlp1
 
 
@@ -121,7 +122,7 @@ class GNNLayer(nn.Module):
         return msg.unflatten(1, (K, K - 1)).sum(2)                            # [B, K, E] sum over senders
 
 
-class FactoredWorldModel(nn.Module):
+class FactoredWorldModel(BoundModel, nn.Module):
     """Encoder + residual GNN stack (+ the binding's attention); the interface of :class:`WorldModel` for training.
 
     Args:
@@ -147,16 +148,6 @@ class FactoredWorldModel(nn.Module):
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
         """Factored states float [B, K, 14, 18, 18] -> latents [B, K, Dz] fp32 (also under autocast)."""
         return self.encoder(obs).float()
-
-    def attention_weights(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """alpha [B, K] (fp32, rows sum to one) of the action over the objects; bindings with attention only."""
-        if self.attention is None:
-            raise ValueError(f"binding {self.cfg.binding!r} has no attention")
-        return self.attention.weights(z, action)
-
-    def route(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """The node nets' per-slot action rows [B, K, An] for state z [B, K, Dz] and action [B, Da]."""
-        return self.binding.route(self, z, action)
 
     def node_action(self, z: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """What :class:`GNNLayer` takes as the action, as the binding routes it: per-slot rows ``(rows [B, K, An],

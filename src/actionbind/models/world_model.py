@@ -18,12 +18,13 @@ from torch import nn
 from actionbind.config import ModelConfig
 from actionbind.kinds import get_binding
 from actionbind.models import dispatch
+from actionbind.models.bindings import BoundModel
 from actionbind.models.encoders import Encoder
 from actionbind.models.gnn import TransitionGNN
 from actionbind.models.layers import init_conv_xavier
 
 
-class WorldModel(nn.Module):
+class WorldModel(BoundModel, nn.Module):
     """Encoder, binding and transition GNN of the grid-world and Atari models.
 
     Args:
@@ -45,16 +46,6 @@ class WorldModel(nn.Module):
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
         """obs float [B, C, H, W] in [0, 1] or uint8 in [0, 255] -> slots [B, K, D] fp32."""
         return self.encoder(obs)
-
-    def attention_weights(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """[B, K] attention over slots (soft and hard binding only)."""
-        if self.attention is None:
-            raise ValueError(f"binding {self.cfg.binding!r} has no attention")
-        return self.attention.weights(z, action)
-
-    def route(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """Per-slot action rows [B, K, A'] as the original code builds them (inference semantics)."""
-        return self.binding.route(self, z, action)
 
     def step(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """One predicted step: z [B, K, D], action [B, A] -> z' [B, K, D] (hard: argmax slot)."""
