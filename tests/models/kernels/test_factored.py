@@ -97,8 +97,18 @@ def test_compiled_kernels_give_the_same_factored_loss_and_gradients(binding, mon
     (l0, g0), (l1, g1) = results
     assert torch.allclose(l0, l1, rtol=1e-5)
     assert g0.keys() == g1.keys() and "layers.1.edge.1.weight" in g0
+    # a conv bias that feeds a BatchNorm has a gradient of zero: both paths give rounding noise, which depends on
+    # the thread count, so those are checked to be zero at the scale of the other gradients, not against each other
+    cnn = list(m.encoder.cnn)
+    before_norm = {f"encoder.cnn.{i}.bias" for i, (a, b) in enumerate(zip(cnn, cnn[1:]))
+                   if isinstance(a, torch.nn.Conv2d) and isinstance(b, torch.nn.BatchNorm2d)}
+    assert len(before_norm) == 2
+    scale = max(float(g.abs().max()) for g in g0.values())
     for n in g0:
-        assert torch.allclose(g0[n], g1[n], rtol=1e-4, atol=1e-6), n
+        if n in before_norm:
+            assert max(float(g0[n].abs().max()), float(g1[n].abs().max())) < 1e-5 * scale, n
+        else:
+            assert torch.allclose(g0[n], g1[n], rtol=1e-4, atol=1e-6), n
 
 
 def test_small_batches_and_inference_stay_eager(monkeypatch):
