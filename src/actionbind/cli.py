@@ -193,7 +193,7 @@ def cmd_overlap(args: list[str]) -> int:
     while args and not args[0].startswith("-"):
         paths.append(args.pop(0))
     cfg = parse_flags(OverlapConfig, OverlapConfig(), args, "actionbind overlap TRAIN DATA...",
-                "Fractions of each DATA split's observations, state ids and ranking queries found in TRAIN.")
+                      "Fractions of each DATA split's observations, state ids and ranking queries found in TRAIN.")
     if len(paths) < 2:
         raise UsageError("usage: actionbind overlap TRAIN.h5 DATA.h5 [DATA.h5 ...]")
     for data in paths[1:]:
@@ -228,8 +228,8 @@ def cmd_ceiling(args: list[str]) -> int:
     while args and not args[0].startswith("-"):
         paths.append(args.pop(0))
     cfg = parse_flags(CeilingConfig, CeilingConfig(), args, "actionbind ceiling DATA... --keep I...",
-                "Expected Hits@k and MRR, at each horizon, of an embedding that resolves only the state-id "
-                "entries --keep (ties broken at random), from the state ids of DATA alone.")
+                      "Expected Hits@k and MRR, at each horizon, of an embedding that resolves only the state-id "
+                      "entries --keep (ties broken at random), from the state ids of DATA alone.")
     if not paths or not cfg.keep:
         raise UsageError("usage: actionbind ceiling DATA.h5 [DATA.h5 ...] --keep I [I ...]")
     for path in paths:
@@ -272,7 +272,7 @@ def cmd_report(args: list[str]) -> int:
     while args and not args[0].startswith("-"):
         sources.append(args.pop(0))
     cfg = parse_flags(ReportConfig, ReportConfig(), args, "actionbind report [RESULTS...]",
-                "Table 1, Fig. 1 and figures from result records (default source: results/).")
+                      "Table 1, Fig. 1 and figures from result records (default source: results/).")
     print(f"report: {write_report(sources or ['results'], cfg.out, cfg.readme)}")
     return 0
 
